@@ -1,0 +1,27 @@
+"""Bimanual grasps of bulky objects with two anthropomorphic hands.
+
+Python API mirroring the CLI::
+
+    from toolkit import run_query, resolve_pipeline
+    result = run_query("rugbyball", resolve_pipeline({"sampler": {"name": "random"}}), seed=3)
+    print(result.to_json()["grasp"]["quality"])
+"""
+
+from .errors import ConfigError, InputError, ToolkitError
+
+__version__ = "0.1.0"
+
+
+def __getattr__(name):  # lazy: `import toolkit` stays cheap for the CLI
+    if name in ("run_query", "resolve_pipeline", "Pipeline"):
+        from . import pipeline
+
+        return getattr(pipeline, name)
+    if name in ("load_object",):
+        from . import objects
+
+        return objects.load_object
+    raise AttributeError(name)
+
+
+__all__ = ["ConfigError", "InputError", "ToolkitError", "run_query", "resolve_pipeline", "Pipeline", "load_object"]

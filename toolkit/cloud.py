@@ -1,0 +1,124 @@
+"""Point clouds: validation, normal estimation (least-squares plane fit), outward orientation.
+
+Pure numpy + open3d; no simulator.  Shapes: points ``(n, 3)`` float64 metres,
+normals ``(n, 3)`` unit vectors pointing out of the object.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .errors import CloudError
+
+# Named tolerances, in one place.
+FLAT_STD_M = 1e-4  # a cloud whose smallest principal std is below this is flat
+MIN_POINTS = 50
+
+
+@dataclass(frozen=True)
+class Cloud:
+    """An object surface as points with outward unit normals (world frame)."""
+
+    points: np.ndarray  # (n, 3)
+    normals: np.ndarray  # (n, 3)
+
+    def __post_init__(self) -> None:
+        assert self.points.shape == self.normals.shape and self.points.shape[1:] == (3,)
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    @cached_property
+    def barycenter(self) -> np.ndarray:
+        return self.points.mean(axis=0)
+
+    @cached_property
+    def radius(self) -> float:
+        """Largest distance of a point from the barycenter (the torque length of Q1)."""
+        return float(np.sqrt(((self.points - self.barycenter) ** 2).sum(axis=1).max()))
+
+
+def check_points(points: np.ndarray, where: str) -> np.ndarray:
+    """Validate an (n,3) cloud; raises CloudError naming ``where``."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise CloudError(f"{where}: expected points of shape (n, 3), got {pts.shape}")
+    if pts.shape[0] == 0:
+        raise CloudError(f"{where}: the point cloud is empty")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        raise CloudError(f"{where}: {int(bad.sum())} of {len(pts)} points are NaN or infinite")
+    if pts.shape[0] < MIN_POINTS:
+        raise CloudError(f"{where}: only {pts.shape[0]} points; at least {MIN_POINTS} are needed")
+    std = np.sqrt(np.clip(np.linalg.eigvalsh(np.cov(pts.T)), 0, None))
+    if std[1] < FLAT_STD_M:
+        raise CloudError(f"{where}: the points are collinear (or all equal); a surface is needed")
+    if std[0] < FLAT_STD_M:
+        raise CloudError(f"{where}: the points are flat (all in one plane); a 3-D object surface is needed")
+    return pts
+
+
+_o3d = None
+
+
+def open3d():
+    """Import open3d, loading the libusb it links against first (see shared/FACTS.md)."""
+    global _o3d
+    if _o3d is None:
+        try:
+            import libusb_package
+
+            ctypes.CDLL(libusb_package.get_library_path(), mode=ctypes.RTLD_GLOBAL)
+        except Exception:  # a system libusb may be present; let open3d try
+            pass
+        import open3d as o3d
+
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+        _o3d = o3d
+    return _o3d
+
+
+def estimate_normals(
+    points: np.ndarray,
+    k: int = 12,
+    reference_normals: np.ndarray | None = None,
+    viewpoint: np.ndarray | None = None,
+) -> np.ndarray:
+    """Least-squares plane-fit normals over the ``k`` nearest neighbours (open3d), oriented outward.
+
+    Orientation, in order of preference:
+    ``reference_normals`` (n,3): flip each normal to agree with it (mesh face normals);
+    ``viewpoint`` (3,): flip towards the sensor (single-view scans see only outward faces);
+    otherwise away from the barycenter, then made consistent over the k-NN graph
+    (open3d's tangent-plane propagation) so concave parts are not flipped wholesale.
+    """
+    o3d = open3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=int(k)))
+    n = np.asarray(pc.normals)
+    if reference_normals is not None:
+        sign = np.sign((n * reference_normals).sum(axis=1))
+    elif viewpoint is not None:
+        sign = np.sign(((np.asarray(viewpoint) - points) * n).sum(axis=1))
+    else:
+        sign = np.sign(((points - points.mean(axis=0)) * n).sum(axis=1))
+    sign[sign == 0] = 1.0
+    n = n * sign[:, None]
+    if reference_normals is None and viewpoint is None:
+        pc.normals = o3d.utility.Vector3dVector(n)
+        try:
+            pc.orient_normals_consistent_tangent_plane(int(k))
+            n2 = np.asarray(pc.normals)
+            # keep the global sense "outward" chosen above
+            if ((n2 * n).sum(axis=1) < 0).mean() > 0.5:
+                n2 = -n2
+            n = n2
+        except RuntimeError:
+            pass
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    norm[norm == 0] = 1.0
+    return n / norm

@@ -1,0 +1,1 @@
+"""The contact-level search (pure numpy geometry; never imports the simulator)."""

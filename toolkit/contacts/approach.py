@@ -1,0 +1,111 @@
+"""Approach-axis strategies (paper Section V-A).
+
+Each returns an :class:`Approach`: the axes to try, in order, each oriented with
+``a . v >= 0`` so that the +a extreme is the right hand's.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from ..registry import APPROACH, StrategyConfig
+from .types import Approach, Cloud, SearchContext
+
+
+def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PCA of the cloud: (barycenter (3,), axes (3,3) rows by decreasing variance, std (3,))."""
+    o = points.mean(axis=0)
+    c = np.cov((points - o).T)
+    w, vec = np.linalg.eigh(c)  # ascending
+    order = np.argsort(w)[::-1]
+    return o, vec[:, order].T.copy(), np.sqrt(np.clip(w[order], 0, None))
+
+
+def _orient(axes: np.ndarray, v: np.ndarray) -> np.ndarray:
+    s = np.sign(axes @ v)
+    s[s == 0] = 1.0
+    return axes * s[:, None]
+
+
+class _Base:
+    def __init__(self, config):
+        self.config = config
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config!r})"
+
+
+@APPROACH.register("closest_to_v")
+class ClosestToV(_Base):
+    """The paper's rule: PCA inertia axes, smallest angle to v first, the others next."""
+
+    class Config(StrategyConfig):
+        name: Literal["closest_to_v"] = "closest_to_v"
+
+    def compute(self, cloud: Cloud, ctx: SearchContext) -> Approach:
+        o, axes, std = principal_axes(cloud.points)
+        order = np.argsort(-np.abs(axes @ ctx.v), kind="stable")
+        return Approach(_orient(axes[order], ctx.v), o, std[order])
+
+
+@APPROACH.register("longest_axis")
+class LongestAxis(_Base):
+    """PCA major axis first (largest variance), then the others by decreasing variance.
+
+    Grasps a long object across its length, whatever its orientation to the robot."""
+
+    class Config(StrategyConfig):
+        name: Literal["longest_axis"] = "longest_axis"
+
+    def compute(self, cloud: Cloud, ctx: SearchContext) -> Approach:
+        o, axes, std = principal_axes(cloud.points)
+        return Approach(_orient(axes, ctx.v), o, std)
+
+
+@APPROACH.register("bbox_closest_to_v")
+class BBoxClosestToV(_Base):
+    """Axes of the minimum-volume oriented bounding box (open3d), smallest angle to v first.
+
+    More stable than PCA on boxy objects, where two inertia axes nearly tie."""
+
+    class Config(StrategyConfig):
+        name: Literal["bbox_closest_to_v"] = "bbox_closest_to_v"
+
+    def compute(self, cloud: Cloud, ctx: SearchContext) -> Approach:
+        from ..cloud import open3d
+
+        o3d = open3d()
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.points))
+        try:
+            obb = pc.get_minimal_oriented_bounding_box(robust=True)
+            axes = np.asarray(obb.R).T.copy()
+        except RuntimeError:
+            _, axes, _ = principal_axes(cloud.points)
+        o = cloud.points.mean(axis=0)
+        std = (cloud.points - o) @ axes.T
+        std = std.std(axis=0)
+        order = np.argsort(-np.abs(axes @ ctx.v), kind="stable")
+        return Approach(_orient(axes[order], ctx.v), o, std[order])
+
+
+@APPROACH.register("fixed_v")
+class FixedV(_Base):
+    """Approach along v itself (the line through the arm bases), ignoring the object's shape;
+    then the two directions orthogonal to it (vertical first)."""
+
+    class Config(StrategyConfig):
+        name: Literal["fixed_v"] = "fixed_v"
+
+    def compute(self, cloud: Cloud, ctx: SearchContext) -> Approach:
+        v = ctx.v
+        up = np.array([0.0, 0.0, 1.0])
+        up = up - (up @ v) * v
+        if np.linalg.norm(up) < 1e-9:
+            up = np.array([0.0, 1.0, 0.0]) - v[1] * v
+        up /= np.linalg.norm(up)
+        axes = np.stack([v, up, np.cross(v, up)])
+        o = cloud.points.mean(axis=0)
+        std = ((cloud.points - o) @ axes.T).std(axis=0)
+        return Approach(_orient(axes, v), o, std)

@@ -1,0 +1,148 @@
+"""Force-closure metrics.
+
+``ferrari_canny``: the L1 epsilon quality Q1 (Ferrari & Canny 1992, the paper's [38]):
+the radius of the largest origin-centred ball inside the convex hull of the
+primitive contact wrenches.  Each point contact with Coulomb friction ``mu`` is
+linearised into a pyramid of ``cone_edges`` forces, each with unit normal
+component (``f = -n + mu * t_k``, pressing into the surface); torques are taken
+about ``torque_origin`` and divided by ``torque_scale_m``.
+
+Order of work per candidate: an exact strict force-closure gate (rank 6 and a
+strictly positive combination giving zero wrench, via NNLS, ~50 us); a cheap
+upper bound of Q1 from the support function in fixed directions (rejects most
+grasps below the threshold without a hull); then the qhull hull.  A grasp not in
+force closure, or whose hull is degenerate, scores exactly 0.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+from scipy.optimize import nnls
+from scipy.spatial import ConvexHull, QhullError
+
+from ..registry import METRIC, StrategyConfig
+from .types import Quality
+
+GATE_RANK_TOL = 1e-9
+GATE_RESIDUAL_TOL = 1e-9
+
+
+def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents (k,3) orthogonal to each unit normal in ``n`` (k,3), right-handed."""
+    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t1 = np.cross(n, a)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    return t1, t2
+
+
+def primitive_wrenches(
+    points: np.ndarray, normals: np.ndarray, mu: float, cone_edges: int, torque_origin: np.ndarray, torque_scale: float
+) -> np.ndarray:
+    """(k*cone_edges, 6) wrenches [f, (p - o) x f / L] of the linearised friction cones.
+
+    ``normals`` are outward unit surface normals; the forces press inward."""
+    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    t1, t2 = tangent_basis(n)
+    th = 2.0 * np.pi * np.arange(cone_edges) / cone_edges
+    f = -n[:, None, :] + mu * (np.cos(th)[None, :, None] * t1[:, None, :] + np.sin(th)[None, :, None] * t2[:, None, :])
+    r = (points - torque_origin)[:, None, :]
+    tau = np.cross(r, f) / torque_scale
+    return np.concatenate([f, tau], axis=2).reshape(-1, 6)
+
+
+def strict_force_closure(W: np.ndarray) -> bool:
+    """True iff the origin is strictly inside conv(W) for wrenches W (m, 6).
+
+    Interior iff the rows span R^6 and some strictly positive weights combine them to
+    zero: with lambda = 1 + x, x >= 0, solve min |W^T x + W^T 1| by NNLS."""
+    if W.shape[0] < 7:
+        return False
+    if np.linalg.matrix_rank(W, tol=GATE_RANK_TOL * max(1.0, np.abs(W).max())) < 6:
+        return False
+    A = W.T
+    _, res = nnls(A, -A.sum(axis=1), maxiter=50 * W.shape[0])
+    return bool(res <= GATE_RESIDUAL_TOL * max(1.0, np.linalg.norm(A.sum(axis=1))))
+
+
+def hull_epsilon(W: np.ndarray) -> float:
+    """Q1 from a qhull hull of W: min distance from the origin to a facet; 0 if the
+    origin is outside or the hull is degenerate.
+
+    qhull runs first with ``Q0`` (no pre-merging: 2.8x faster on 48 cone wrenches, and equal to
+    the default options to 2e-16 on 582 random force-closure grasps); on a precision error it
+    is rerun with scipy's defaults."""
+    for opts in ("Q0", None):
+        try:
+            hull = ConvexHull(W, qhull_options=opts) if opts else ConvexHull(W)
+            break
+        except (QhullError, ValueError):
+            continue
+    else:
+        return 0.0
+    # equations: normal . x + offset <= 0 inside, normals unit length
+    d = -hull.equations[:, -1]
+    return float(max(d.min(), 0.0))
+
+
+def _sphere_directions(k: int, seed: int = 12345) -> np.ndarray:
+    u = np.random.default_rng(seed).normal(size=(k, 6))
+    return u / np.linalg.norm(u, axis=1, keepdims=True)
+
+
+@METRIC.register("ferrari_canny")
+class FerrariCanny:
+    """L1 epsilon quality over linearised friction cones; non-force-closure scores 0."""
+
+    class Config(StrategyConfig):
+        name: Literal["ferrari_canny"] = "ferrari_canny"
+        mu: float = Field(0.4, gt=0.0, description="Coulomb friction coefficient")
+        cone_edges: int = Field(8, ge=3, le=64, description="edges of each linearised friction cone")
+        threshold: float = Field(0.03, ge=0.0, description="a grasp is accepted when Q1 >= threshold")
+        torque_scale_m: float | None = Field(
+            None, gt=0.0, description="torques are divided by this length; None: the object's radius"
+        )
+        torque_origin: Literal["object", "contacts"] = Field(
+            "object", description="torques about the cloud barycenter or the contacts' centroid"
+        )
+        screen_directions: int = Field(256, ge=0, description="support-function directions of the upper-bound screen")
+
+    def __init__(self, config: Config):
+        self.config = config
+        self._dirs = _sphere_directions(config.screen_directions) if config.screen_directions else None
+
+    def __repr__(self) -> str:
+        return f"FerrariCanny({self.config!r})"
+
+    def frame(self, points: np.ndarray, object_center: np.ndarray, object_radius: float) -> tuple[np.ndarray, float]:
+        c = self.config
+        origin = np.asarray(object_center, float) if c.torque_origin == "object" else points.mean(axis=0)
+        scale = c.torque_scale_m if c.torque_scale_m is not None else float(object_radius)
+        return origin, scale
+
+    def wrenches(self, points, normals, origin, scale) -> np.ndarray:
+        return primitive_wrenches(points, normals, self.config.mu, self.config.cone_edges, origin, scale)
+
+    def _quality(self, value: float, fc: bool, origin, scale) -> Quality:
+        c = self.config
+        return Quality("ferrari_canny", value, fc, c.mu, c.cone_edges, scale, origin, c.threshold)
+
+    def evaluate(
+        self, points: np.ndarray, normals: np.ndarray, object_center: np.ndarray, object_radius: float, screen: bool = False
+    ) -> Quality:
+        """Quality of contacts ``points`` (k,3) with outward ``normals`` (k,3).
+
+        With ``screen=True`` a grasp whose upper bound is below the threshold gets its upper
+        bound as value without a hull (it is rejected either way; the search uses this)."""
+        origin, scale = self.frame(points, object_center, object_radius)
+        W = self.wrenches(points, normals, origin, scale)
+        if not strict_force_closure(W):
+            return self._quality(0.0, False, origin, scale)
+        if screen and self._dirs is not None:
+            upper = float((self._dirs @ W.T).max(axis=1).min())
+            if upper < self.config.threshold:
+                return self._quality(upper, True, origin, scale)
+        return self._quality(hull_epsilon(W), True, origin, scale)

@@ -1,0 +1,50 @@
+"""Pairing strategies: the order in which right/left slice levels are combined (Fig. 5)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from ..registry import PAIRING, StrategyConfig
+
+
+@PAIRING.register("level_by_level")
+class LevelByLevel:
+    """The paper's Fig. 5: both hands at the same slice level first, outward-in
+    (0,0), then the neighbouring levels (0,1), (1,0), (1,1), (0,2) ... so that the
+    grasping points stay as level as possible; at most ``max_level_gap`` apart."""
+
+    class Config(StrategyConfig):
+        name: Literal["level_by_level"] = "level_by_level"
+        max_level_gap: int | None = Field(None, ge=0, description="skip level pairs further apart; None: no limit")
+
+    def __init__(self, config: Config):
+        self.config = config
+
+    def __repr__(self) -> str:
+        return f"LevelByLevel({self.config!r})"
+
+    def order(self, n_right: int, n_left: int) -> list[tuple[int, int]]:
+        pairs = [(i, j) for i in range(n_right) for j in range(n_left)]
+        gap = self.config.max_level_gap
+        if gap is not None:
+            pairs = [(i, j) for i, j in pairs if abs(i - j) <= gap]
+        return sorted(pairs, key=lambda p: (max(p), abs(p[0] - p[1]), p[0]))
+
+
+@PAIRING.register("same_level")
+class SameLevel:
+    """Only level pairs (i, i): both hands exactly as deep into the object."""
+
+    class Config(StrategyConfig):
+        name: Literal["same_level"] = "same_level"
+
+    def __init__(self, config: Config):
+        self.config = config
+
+    def __repr__(self) -> str:
+        return f"SameLevel({self.config!r})"
+
+    def order(self, n_right: int, n_left: int) -> list[tuple[int, int]]:
+        return [(i, i) for i in range(min(n_right, n_left))]

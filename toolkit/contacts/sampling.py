@@ -1,0 +1,203 @@
+"""Triplet samplers (paper Section V-C, Algorithm 2, eqs. 2-5).
+
+A sampler turns one hand's set of slices into candidate (thumb, index, middle)
+triplets per slice level.  Thumb points have normals pointing away from the
+robot, finger points towards it (Fig. 4).  Every candidate satisfies
+
+* ``d_min <= d_ij <= d_max_ij`` for the three fingertip pairs (eq. 3),
+* triangle area ``A <= A_hand`` (eq. 2),
+* shape quality ``Q = (b+c-a)(c+a-b)(a+b-c)/(abc) >= mQ`` (eqs. 4-5).
+"""
+
+from __future__ import annotations
+
+from math import comb
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from ..registry import SAMPLER, StrategyConfig
+from .types import Cloud, SearchContext, SliceSet, Triplets, empty_triplets
+
+BITMAP_MAX = 20_000_000  # ID-space size up to which drawn IDs are kept in a bitmap
+
+
+def split_thumb_fingers(cloud: Cloud, indices: np.ndarray, r_dir: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cloud indices for the thumb (normal . r < -margin) and the fingers (> margin)."""
+    d = cloud.normals[indices] @ r_dir
+    return indices[d < -margin], indices[d > margin]
+
+
+def triangle_checks(p_t: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, ctx: SearchContext, min_quality: float):
+    """Vectorised eqs. (2)-(5) for m candidate triangles; each argument (m, 3).
+
+    Returns (ok mask (m,), area (m,), Q (m,), d (m, 3) as thumb-a, thumb-b, a-b)."""
+    d = np.stack(
+        [np.linalg.norm(p_t - p_a, axis=1), np.linalg.norm(p_t - p_b, axis=1), np.linalg.norm(p_a - p_b, axis=1)],
+        axis=1,
+    )
+    h = ctx.hand
+    dmax = h.d_max
+    # label_fingers makes the index the finger nearer the thumb, so thumb-index is the shorter
+    # of the two thumb distances and thumb-middle the longer: this test is exact for the labels.
+    ok_dist = (d >= h.d_min_m).all(axis=1) & (d[:, 2] <= dmax[2]) & (np.minimum(d[:, 0], d[:, 1]) <= dmax[0]) & (
+        np.maximum(d[:, 0], d[:, 1]) <= dmax[1]
+    )
+    area = 0.5 * np.linalg.norm(np.cross(p_a - p_t, p_b - p_t), axis=1)
+    a, b, c = d[:, 0], d[:, 1], d[:, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = (b + c - a) * (c + a - b) * (a + b - c) / (a * b * c)
+    q = np.nan_to_num(q, nan=0.0)
+    ok = ok_dist & (area <= h.area_max_m2) & (q >= min_quality)
+    return ok, area, q, d
+
+
+def label_fingers(p_t: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, ia: np.ndarray, ib: np.ndarray):
+    """(index, middle) cloud indices: the index is the finger contact nearer the thumb
+    (on the Allegro, as on a human hand, the thumb sits beside the index)."""
+    swap = np.linalg.norm(p_t - p_b, axis=1) < np.linalg.norm(p_t - p_a, axis=1)
+    return np.where(swap, ib, ia), np.where(swap, ia, ib)
+
+
+class _TripletSampler:
+    """Shared machinery: Algorithm 2's random draw with IDs, batched in numpy."""
+
+    def __init__(self, config):
+        self.config = config
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config!r})"
+
+    # the per-slice point pools; the cross-slice sampler overrides the finger pool
+    def pools(self, cloud: Cloud, slices: SliceSet, level: int, r_dir: np.ndarray):
+        ix = slices.slices[level].indices
+        return split_thumb_fingers(cloud, ix, r_dir, self.config.normal_margin)
+
+    def draw(self, cloud, st, sf, ctx, rng, n_wanted: int, max_draws: int):
+        """Draw distinct (thumb, f, f') combinations at random until ``n_wanted`` pass the checks
+        or ``max_draws`` combinations were drawn or every combination was seen.
+        Returns (idx (m,3) thumb,index,middle, triangle quality Q (m,)) in draw order."""
+        nt_, nf = len(st), len(sf)
+        total = nt_ * comb(nf, 2)
+        # CheckId: a bitmap over the ID space (IDs t*nf*nf + lo*nf + hi) while it is small,
+        # else a sorted array of the IDs seen
+        bitmap = np.zeros(nt_ * nf * nf, dtype=bool) if nt_ * nf * nf <= BITMAP_MAX else None
+        seen = np.zeros(0, dtype=np.int64)
+        n_seen = 0
+        out_idx, out_q = [], []
+        n_ok, drawn = 0, 0
+        P = cloud.points
+        while n_ok < n_wanted and drawn < max_draws and n_seen < total:
+            b = int(min(max(2 * (n_wanted - n_ok), 64), max_draws - drawn))
+            t = rng.integers(nt_, size=b)
+            f1 = rng.integers(nf, size=b)
+            f2 = rng.integers(nf, size=b)
+            valid = f1 != f2
+            lo, hi = np.minimum(f1, f2), np.maximum(f1, f2)
+            ids = (t.astype(np.int64) * nf + lo) * nf + hi
+            # first occurrence in this batch, not seen before
+            _, first = np.unique(ids, return_index=True)
+            keep = np.zeros(b, dtype=bool)
+            keep[first] = True
+            keep &= valid
+            if bitmap is not None:
+                keep &= ~bitmap[ids]
+                bitmap[ids[keep]] = True
+            else:
+                keep &= ~np.isin(ids, seen)
+                seen = np.union1d(seen, ids[keep])
+            n_seen += int(keep.sum())
+            drawn += int(valid.sum())
+            t, lo, hi = t[keep], lo[keep], hi[keep]
+            it, ia, ib = st[t], sf[lo], sf[hi]
+            ok, _, q, _ = triangle_checks(P[it], P[ia], P[ib], ctx, self.config.min_quality)
+            it, ia, ib, q = it[ok], ia[ok], ib[ok], q[ok]
+            ii, im = label_fingers(P[it], P[ia], P[ib], ia, ib)
+            take = slice(0, max(n_wanted - n_ok, 0))
+            it, ii, im, q = it[take], ii[take], im[take], q[take]
+            out_idx.append(np.stack([it, ii, im], axis=1))
+            out_q.append(q)
+            n_ok += len(it)
+        if not out_idx:
+            return np.zeros((0, 3), dtype=np.int64), np.zeros(0)
+        return np.concatenate(out_idx).astype(np.int64), np.concatenate(out_q)
+
+    def n_target(self, st, sf) -> int:
+        return int(min(len(st) * comb(len(sf), 2), self.config.nmax))
+
+    def sample_slice(self, cloud: Cloud, slices: SliceSet, level: int, r_dir: np.ndarray, ctx: SearchContext, rng: np.random.Generator) -> Triplets:
+        """Triplets of one slice level (the search asks for levels lazily, in pairing order)."""
+        st, sf = self.pools(cloud, slices, level, r_dir)
+        if len(st) == 0 or len(sf) < 2:
+            return empty_triplets(slices.side, level)
+        return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng)
+
+    def sample(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, ctx: SearchContext, rng: np.random.Generator) -> list[Triplets]:
+        """Triplets of every level of ``slices``, in level order."""
+        return [self.sample_slice(cloud, slices, k, r_dir, ctx, rng) for k in range(len(slices.slices))]
+
+    def sample_level(self, cloud, side, level, st, sf, ctx, rng) -> Triplets:
+        n = self.n_target(st, sf)
+        idx, q = self.draw(cloud, st, sf, ctx, rng, n, self.config.max_draw_factor * n)
+        return Triplets(side, level, idx, -np.arange(len(idx), dtype=float))
+
+
+class _Common(StrategyConfig):
+    nmax: int = Field(200, ge=1, description="nmax: most triplets kept per slice")
+    min_quality: float = Field(0.5, ge=0.0, le=1.0, description="mQ: minimum triangle quality, eq. (5)")
+    normal_margin: float = Field(0.0, ge=0.0, lt=1.0, description="|n . r| below this: neither thumb nor finger point")
+    max_draw_factor: int = Field(20, ge=1, description="stop after this many draws per wanted triplet")
+
+
+@SAMPLER.register("random")
+class RandomSampler(_TripletSampler):
+    """Algorithm 2 as written: random distinct triplets from one slice, kept by eqs. (2)-(5),
+    at most nmax per slice, tested in the order drawn."""
+
+    class Config(_Common):
+        name: Literal["random"] = "random"
+
+
+@SAMPLER.register("opposed")
+class OpposedSampler(_TripletSampler):
+    """Draws ``pool_factor`` x nmax valid triplets like ``random``, keeps the nmax whose
+    thumb normal best opposes the two finger normals (score -n_t . (n_i + n_m) / 2 plus
+    the triangle quality), best first.  Opposed normals squeeze the object, so far fewer
+    pairs are tested before a force-closure grasp."""
+
+    class Config(_Common):
+        name: Literal["opposed"] = "opposed"
+        pool_factor: int = Field(4, ge=1, description="candidates drawn per triplet kept")
+        quality_weight: float = Field(0.25, ge=0.0, description="weight of the triangle quality in the score")
+
+    def sample_level(self, cloud, side, level, st, sf, ctx, rng) -> Triplets:
+        n = self.n_target(st, sf)
+        pool = n * self.config.pool_factor
+        idx, q = self.draw(cloud, st, sf, ctx, rng, pool, self.config.max_draw_factor * pool)
+        if len(idx) == 0:
+            return empty_triplets(side, level)
+        N = cloud.normals
+        score = -(N[idx[:, 0]] * (N[idx[:, 1]] + N[idx[:, 2]])).sum(axis=1) / 2 + self.config.quality_weight * q
+        order = np.argsort(-score, kind="stable")[:n]
+        return Triplets(side, level, idx[order], score[order])
+
+
+@SAMPLER.register("cross_slice")
+class CrossSliceSampler(_TripletSampler):
+    """The paper's future work: the thumb point comes from the slice, the two finger points
+    may come from the slices up to ``neighbours`` levels away (same extreme), so the fingers
+    can contact where the thumb's slice has no good finger points."""
+
+    class Config(_Common):
+        name: Literal["cross_slice"] = "cross_slice"
+        neighbours: int = Field(1, ge=0, description="finger points from slices within this many levels")
+
+    def pools(self, cloud, slices, level, r_dir):
+        m = self.config.normal_margin
+        st, _ = split_thumb_fingers(cloud, slices.slices[level].indices, r_dir, m)
+        k = self.config.neighbours
+        lv = range(max(0, level - k), min(len(slices.slices), level + k + 1))
+        ix = np.unique(np.concatenate([slices.slices[j].indices for j in lv]))
+        _, sf = split_thumb_fingers(cloud, ix, r_dir, m)
+        return st, sf

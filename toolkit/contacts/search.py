@@ -1,0 +1,113 @@
+"""findgrasp / CompGrasp (paper Section V-D, Algorithm 3): pair right and left triplets,
+level by level, and yield those whose quality passes the threshold, best order first.
+
+The caller decides whether a candidate is the grasp (IK, planning ...): the search
+is a generator, so a rejected candidate simply lets it go on (Algorithm 3's loop).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from .metric import FerrariCanny, hull_epsilon, strict_force_closure
+from .types import Cloud, Grasp, Triplets
+
+SCREEN_CHUNK = 4096  # pairs screened per vectorised block
+
+
+@dataclass
+class SearchCounts:
+    pairs_tested: int = 0  # right/left triplet pairs whose quality was bounded or computed
+    fc_pairs: int = 0  # pairs in force closure with quality >= threshold (handed on)
+    hulls: int = 0  # qhull hulls built
+    search_s: float = 0.0  # time spent in this search (metric + bookkeeping)
+
+
+def _grasp(cloud: Cloud, tr: Triplets, tl: Triplets, a: int, b: int, q, axis) -> Grasp:
+    idx = np.concatenate([tr.idx[a], tl.idx[b]])
+    return Grasp(cloud.points[idx].copy(), cloud.normals[idx].copy(), idx, (tr.level, tl.level), q, axis)
+
+
+def candidate_grasps(
+    cloud: Cloud,
+    right: list[Triplets],
+    left: list[Triplets],
+    level_pairs: list[tuple[int, int]],
+    metric,
+    axis: np.ndarray,
+    counts: SearchCounts,
+    deadline: float,
+    max_pairs: int,
+) -> Iterator[Grasp]:
+    """Yield accepted grasps in the order of ``level_pairs`` then (right row, left column).
+
+    For the Ferrari-Canny metric with torques about the object, the support function
+    of every triplet's cone wrenches is computed once, so the upper bound of Q1 for all
+    pairs of a level pair is one vectorised max/min; only pairs whose bound reaches the
+    threshold get the exact gate and a hull.  Other metrics are evaluated pair by pair."""
+    o, radius = cloud.barycenter, cloud.radius
+    P, N = cloud.points, cloud.normals
+    fast = isinstance(metric, FerrariCanny) and metric.config.torque_origin == "object" and metric._dirs is not None
+    if fast:
+        origin, scale = metric.frame(P[:6], o, radius)
+        U = metric._dirs
+        thr = metric.config.threshold
+
+        def supports(t: Triplets) -> tuple[np.ndarray, np.ndarray]:
+            pts = P[t.idx.reshape(-1)]
+            nrm = N[t.idx.reshape(-1)]
+            W = metric.wrenches(pts, nrm, origin, scale).reshape(len(t), -1, 6)  # (m, 3E, 6)
+            return W, (W @ U.T).max(axis=1)  # (m, K)
+
+        cache: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    for i, j in level_pairs:
+        tr, tl = right[i], left[j]
+        if len(tr) == 0 or len(tl) == 0:
+            continue
+        if fast:
+            t0 = time.perf_counter()
+            for key, t in ((("r", i), tr), (("l", j), tl)):
+                if key not in cache:
+                    cache[key] = supports(t)
+            (Wr, Hr), (Wl, Hl) = cache[("r", i)], cache[("l", j)]
+            rows_per = max(1, SCREEN_CHUNK // len(tl))
+            for r0 in range(0, len(tr), rows_per):
+                if counts.pairs_tested >= max_pairs or time.perf_counter() > deadline:
+                    counts.search_s += time.perf_counter() - t0
+                    return
+                upper = np.maximum(Hr[r0 : r0 + rows_per, None, :], Hl[None, :, :]).min(axis=2)
+                base = counts.pairs_tested
+                for h in np.flatnonzero(upper.reshape(-1) >= thr):
+                    a, b = r0 + h // len(tl), h % len(tl)
+                    W = np.concatenate([Wr[a], Wl[b]])
+                    if not strict_force_closure(W):
+                        continue
+                    counts.hulls += 1
+                    value = hull_epsilon(W)
+                    if value < thr:
+                        continue
+                    counts.fc_pairs += 1
+                    counts.pairs_tested = base + int(h) + 1
+                    counts.search_s += time.perf_counter() - t0
+                    yield _grasp(cloud, tr, tl, a, b, metric._quality(value, True, origin, scale), axis)
+                    t0 = time.perf_counter()
+                counts.pairs_tested = base + upper.size
+            counts.search_s += time.perf_counter() - t0
+        else:
+            for a in range(len(tr)):
+                for b in range(len(tl)):
+                    if counts.pairs_tested >= max_pairs or time.perf_counter() > deadline:
+                        return
+                    t0 = time.perf_counter()
+                    idx = np.concatenate([tr.idx[a], tl.idx[b]])
+                    q = metric.evaluate(P[idx], N[idx], o, radius, screen=True)
+                    counts.pairs_tested += 1
+                    counts.search_s += time.perf_counter() - t0
+                    if q.accepted:
+                        counts.fc_pairs += 1
+                        yield _grasp(cloud, tr, tl, a, b, q, axis)

@@ -1,0 +1,214 @@
+"""Objects: catalog names or files (meshes, point clouds), placed in the world, turned into clouds.
+
+A loaded object keeps its mesh (for sampling, scans and, later, physics) or its file
+points, and the pose that maps the file's coordinates (times scale) to the world.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+from scipy.spatial.transform import Rotation
+
+from .cloud import check_points, estimate_normals
+from .errors import CloudError, InputError
+from .registry import StrategyConfig
+
+MESH_SUFFIXES = {".obj", ".stl", ".ply", ".off", ".glb", ".gltf"}
+CLOUD_SUFFIXES = {".ply", ".pcd", ".xyz", ".npy", ".pts", ".txt"}
+
+
+@dataclass(frozen=True)
+class LoadedObject:
+    name: str
+    source: str  # catalog name or the path given
+    scale: float
+    pose: np.ndarray  # (4,4) file coordinates * scale -> world
+    mesh: object | None  # trimesh.Trimesh in world coordinates, or None for a cloud file
+    points: np.ndarray | None  # (n,3) world, for a cloud file
+    normals: np.ndarray | None  # (n,3) world, when the file carries them
+    mass_kg: float = 1.0
+    friction: float = 0.4
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.pose[:3, 3].copy()
+
+    @property
+    def quaternion_xyzw(self) -> np.ndarray:
+        return Rotation.from_matrix(self.pose[:3, :3]).as_quat()
+
+
+class CloudConfig(StrategyConfig):
+    """How the searched cloud is made (the ``cloud:`` block of a pipeline)."""
+
+    name: Literal["surface", "scan"] = Field("surface", description="surface sampling of the mesh, or a synthetic depth scan")
+    points: int = Field(20000, ge=100, le=5_000_000, description="surface samples for meshes")
+    normals_k: int = Field(12, ge=5, le=100, description="neighbours of the least-squares plane fit")
+    min_extent_m: float = Field(0.2, ge=0.0, description="smaller objects do not need (or fit) two hands")
+    camera_offset_m: tuple[float, float, float] = Field(
+        (0.0, -0.5, 0.8), description="scan: camera position relative to the object centre (world axes)"
+    )
+    scan_noise: bool = Field(True, description="scan: sensor noise model on")
+
+
+def _rot(rpy) -> np.ndarray:
+    return Rotation.from_euler("xyz", np.asarray(rpy, float)).as_matrix()
+
+
+def _load_mesh_file(path: Path):
+    import trimesh
+
+    try:
+        m = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as e:  # trimesh raises many types for unreadable files
+        raise InputError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        return None
+    return m
+
+
+def _read_cloud_file(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    suf = path.suffix.lower()
+    try:
+        if suf == ".npy":
+            a = np.load(path, allow_pickle=False)
+            if a.ndim != 2 or a.shape[1] not in (3, 6):
+                raise InputError(f"{path}: expected an array of shape (n, 3) or (n, 6), got {a.shape}")
+            a = a.astype(np.float64)
+            return a[:, :3], (a[:, 3:6] if a.shape[1] == 6 else None)
+        if suf in (".xyz", ".pts", ".txt"):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                a = np.atleast_2d(np.loadtxt(path, dtype=np.float64, ndmin=2))
+            if a.size == 0:
+                raise CloudError(f"{path}: the point cloud is empty")
+            if a.shape[1] not in (3, 6):
+                raise InputError(f"{path}: expected 3 or 6 numbers per line, got {a.shape[1]}")
+            return a[:, :3], (a[:, 3:6] if a.shape[1] == 6 else None)
+        from .cloud import open3d
+
+        o3d = open3d()
+        pc = o3d.io.read_point_cloud(str(path))
+        pts = np.asarray(pc.points, dtype=np.float64)
+        nrm = np.asarray(pc.normals, dtype=np.float64) if pc.has_normals() else None
+        return pts, nrm
+    except InputError:
+        raise
+    except Exception as e:
+        raise InputError(f"{path}: cannot read point cloud ({type(e).__name__}: {e})") from None
+
+
+def load_object(
+    ref: str,
+    scale: float | None = None,
+    position: np.ndarray | None = None,
+    base_dir: Path | None = None,
+) -> LoadedObject:
+    """Resolve a catalog name or a file path and place the object in the world.
+
+    The object's bounding-box centre goes to ``position`` (default: the robot
+    description's workspace point); orientation as in the file (or the catalog's)."""
+    from .catalog import catalog_names, get_entry
+    from .robot.description import default_description
+
+    if position is None:
+        position = default_description().object_position
+    if scale is not None and not (np.isfinite(scale) and scale > 0):
+        raise InputError(f"--scale: expected a positive number, got {scale}")
+    rot = np.eye(3)
+    mass, friction = 1.0, 0.4
+    path = Path(ref)
+    if base_dir is not None and not path.is_absolute():
+        path = Path(base_dir) / path
+    if not path.exists() and ref in catalog_names():
+        e = get_entry(ref)
+        path = e.mesh_path()
+        s = e.scale * (scale if scale is not None else 1.0)
+        rot, mass, friction, name = _rot(e.rotation_rpy), e.mass_kg, e.friction, e.name
+    else:
+        if not path.exists():
+            raise InputError(
+                f"{ref}: no such file, and not a catalog object (known: {', '.join(catalog_names())})"
+            )
+        if path.is_dir():
+            raise InputError(f"{ref}: is a directory, expected a mesh or point-cloud file")
+        suf = path.suffix.lower()
+        if suf not in MESH_SUFFIXES | CLOUD_SUFFIXES:
+            raise InputError(
+                f"{ref}: unsupported file type '{suf}'; meshes: {' '.join(sorted(MESH_SUFFIXES))}, "
+                f"clouds: {' '.join(sorted(CLOUD_SUFFIXES))}"
+            )
+        s = scale if scale is not None else 1.0
+        name = path.stem
+    suf = path.suffix.lower()
+    mesh = _load_mesh_file(path) if suf in MESH_SUFFIXES else None
+    points = normals = None
+    if mesh is None:
+        if suf not in CLOUD_SUFFIXES:
+            raise InputError(f"{ref}: the mesh has no faces")
+        points, normals = _read_cloud_file(path)
+        points = check_points(points, ref)
+        if normals is not None and (normals.shape != points.shape or not np.isfinite(normals).all()):
+            normals = None
+    local = (mesh.vertices if mesh is not None else points) * s @ rot.T
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    t = np.asarray(position, float) - 0.5 * (lo + hi)
+    pose = np.eye(4)
+    pose[:3, :3] = rot * s  # scale folded in only for the transform below
+    pose[:3, 3] = t
+    if mesh is not None:
+        mesh = mesh.copy()
+        mesh.apply_transform(pose)
+    else:
+        points = local + t
+        if normals is not None:
+            normals = normals @ rot.T
+    pose[:3, :3] = rot  # the reported pose is rigid; scale is reported apart
+    return LoadedObject(name, ref, float(s), pose, mesh, points, normals, float(mass), float(friction))
+
+
+def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, timings: dict | None = None):
+    """Points and outward normals (least-squares plane fit) of the cloud to search.
+
+    Returns (points (n,3), normals (n,3), viewpoint or None)."""
+    import time
+
+    t0 = time.perf_counter()
+    viewpoint = None
+    ref = None
+    if obj.mesh is not None and cfg.name == "scan":
+        from .scan import synthetic_scan
+
+        centre = obj.position
+        cam = centre + np.asarray(cfg.camera_offset_m, float)
+        scan = synthetic_scan(obj.mesh, cam, centre, rng, noise=cfg.scan_noise)
+        pts, viewpoint = scan.points, scan.viewpoint
+    elif obj.mesh is not None:
+        import trimesh
+
+        seed = int(rng.integers(2**31 - 1))
+        pts, face = trimesh.sample.sample_surface(obj.mesh, cfg.points, seed=seed)
+        pts = np.asarray(pts, dtype=np.float64)
+        ref = obj.mesh.face_normals[face]
+    else:
+        pts = obj.points
+        ref = obj.normals
+    pts = check_points(pts, obj.source)
+    ext = pts.max(axis=0) - pts.min(axis=0)
+    if ext.max() < cfg.min_extent_m:
+        raise CloudError(
+            f"{obj.source}: the object is {ext.max():.3f} m across at most; a two-hand grasp needs at "
+            f"least {cfg.min_extent_m} m (use --scale if the file is not in metres)"
+        )
+    t1 = time.perf_counter()
+    normals = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=viewpoint)
+    if timings is not None:
+        timings["cloud"] = (t1 - t0) * 1e3
+        timings["normals"] = (time.perf_counter() - t1) * 1e3
+    return pts, normals, viewpoint

@@ -1,0 +1,287 @@
+"""Algorithm 1 end to end: object -> cloud -> approach axes -> slices -> triplets -> grasp search,
+then the robot stages (IK, planning, execution) on each candidate until one passes.
+
+``Pipeline`` is validated configuration (one block per strategy family);
+``run_query`` runs one query and returns a :class:`toolkit.result.GraspResult`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .cloud import Cloud
+from .contacts.search import SearchCounts, candidate_grasps
+from .contacts.types import SearchContext
+from .errors import ConfigError
+from .objects import CloudConfig, LoadedObject, load_object, make_cloud
+from .registry import APPROACH, FAMILIES, METRIC, PAIRING, SAMPLER, SLICER, StrategyConfig, format_validation_error
+from .result import GraspResult, Timings
+from .robot.description import RobotDescription, default_description
+
+STAGES = ("contacts", "ik", "plan", "execute")
+# failed_stage values in pipeline order
+FAIL_ORDER = ("cloud", "approach", "slicing", "triplets", "force_closure", "ik", "planning", "execution")
+
+
+class SearchConfig(BaseModel):
+    """Budgets of the grasp search (the ``search:`` block)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    max_pairs: int = Field(2_000_000, ge=1, description="most triplet pairs tested per query")
+    time_budget_s: float = Field(30.0, gt=0, description="wall-clock budget of the whole search")
+    max_candidates: int = Field(200, ge=1, description="most accepted grasps handed to IK/planning")
+
+
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "approach": {"name": "closest_to_v"},
+    "slicer": {"name": "planar"},
+    "sampler": {"name": "opposed"},
+    "pairing": {"name": "level_by_level"},
+    "metric": {"name": "ferrari_canny"},
+    "ik": {"name": "dls"},
+    "planner": {"name": "rrt_connect"},
+}
+STRATEGY_FAMILIES = tuple(DEFAULTS)
+PIPELINE_KEYS = ("cloud", "search") + STRATEGY_FAMILIES
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    cloud: CloudConfig
+    search: SearchConfig
+    strategies: dict[str, dict[str, Any]]  # family -> raw spec (validated lazily for robot families)
+
+    def config(self, family: str) -> StrategyConfig:
+        return FAMILIES[family].config(self.strategies[family], where=f"pipeline.{family}")
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"cloud": self.cloud.model_dump(), "search": self.search.model_dump()}
+        for fam in STRATEGY_FAMILIES:
+            try:
+                out[fam] = self.config(fam).model_dump()
+            except ConfigError:
+                out[fam] = dict(self.strategies[fam])
+        return out
+
+
+def resolve_pipeline(raw: Mapping[str, Any] | None = None, where: str = "pipeline", validate_robot: bool = False) -> Pipeline:
+    """Validate a ``pipeline:`` block, filling defaults; errors name the key at fault.
+
+    A block that names a different strategy replaces the default block; one that gives
+    only parameters (no ``name``) updates the default strategy's parameters."""
+    raw = dict(raw or {})
+    unknown = set(raw) - set(PIPELINE_KEYS)
+    if unknown:
+        raise ConfigError(f"{where}.{sorted(unknown)[0]}: unknown key; allowed: {', '.join(PIPELINE_KEYS)}")
+    try:
+        cloud = CloudConfig(**_mapping(raw.get("cloud", {}), f"{where}.cloud"))
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(f"{where}.cloud", e)) from None
+    try:
+        search = SearchConfig(**_mapping(raw.get("search", {}), f"{where}.search"))
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(f"{where}.search", e)) from None
+    strategies = {}
+    for fam in STRATEGY_FAMILIES:
+        spec = raw.get(fam)
+        if spec is None:
+            spec = DEFAULTS[fam]
+        elif isinstance(spec, str):
+            spec = {"name": spec}
+        else:
+            spec = _mapping(spec, f"{where}.{fam}")
+            if "name" not in spec:
+                spec = {**DEFAULTS[fam], **spec}
+        strategies[fam] = dict(spec)
+    p = Pipeline(cloud, search, strategies)
+    for fam in ("approach", "slicer", "sampler", "pairing", "metric") + (("ik", "planner") if validate_robot else ()):
+        p.config(fam)
+    return p
+
+
+def override(p: Pipeline, family: str, name: str) -> Pipeline:
+    """The pipeline with ``family`` switched to strategy ``name`` (default parameters)."""
+    s = dict(p.strategies)
+    s[family] = {"name": name}
+    q = replace(p, strategies=s)
+    q.config(family)
+    return q
+
+
+def _mapping(v: Any, where: str) -> dict:
+    if not isinstance(v, Mapping):
+        raise ConfigError(f"{where}: expected a mapping, got {type(v).__name__} {v!r}")
+    return dict(v)
+
+
+class LazyTriplets:
+    """The triplets of one slice set, sampled the first time a level is asked for."""
+
+    def __init__(self, make, n_levels: int):
+        self._make, self._n = make, n_levels
+        self._levels: dict[int, object] = {}
+        self.elapsed_s = 0.0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, k: int):
+        if k not in self._levels:
+            t = time.perf_counter()
+            self._levels[k] = self._make(k)
+            self.elapsed_s += time.perf_counter() - t
+        return self._levels[k]
+
+    @property
+    def n_triplets(self) -> int:
+        return sum(len(t) for t in self._levels.values())
+
+
+@dataclass
+class _Progress:
+    deepest: int = -1  # index into FAIL_ORDER of the deepest stage passed
+
+    def passed(self, stage: str) -> None:
+        self.deepest = max(self.deepest, FAIL_ORDER.index(stage))
+
+    def failed_stage(self) -> str:
+        return FAIL_ORDER[min(self.deepest + 1, len(FAIL_ORDER) - 1)]
+
+
+@dataclass
+class QueryContext:
+    """Everything one query needs, built once (a robot stage may add its session here)."""
+
+    obj: LoadedObject
+    pipeline: Pipeline
+    seed: int
+    stages: tuple[str, ...]
+    description: RobotDescription = field(default_factory=default_description)
+
+
+def stages_upto(last: str) -> tuple[str, ...]:
+    if last not in STAGES:
+        raise ConfigError(f"--stages: unknown stage {last!r}; allowed: {', '.join(STAGES)}")
+    return STAGES[: STAGES.index(last) + 1]
+
+
+def run_query(
+    obj: LoadedObject | str,
+    pipeline: Pipeline | None = None,
+    seed: int = 0,
+    stages: tuple[str, ...] | str = "contacts",
+    description: RobotDescription | None = None,
+    scale: float | None = None,
+) -> GraspResult:
+    """One bimanual grasp query (Algorithm 1 with Algorithm 3's downstream checks)."""
+    t_start = time.perf_counter()
+    pipeline = pipeline or resolve_pipeline()
+    stages = stages_upto(stages) if isinstance(stages, str) else tuple(stages)
+    description = description or default_description()
+    if isinstance(obj, str):
+        obj = load_object(obj, scale=scale, position=description.object_position)
+    robot = None
+    if len(stages) > 1:
+        from .robot_stages import RobotStages  # the simulator only when a robot stage is asked for
+
+        robot = RobotStages.create(obj, pipeline, description, stages)
+
+    ss = np.random.SeedSequence(seed)
+    rng_cloud, rng_sampler = (np.random.default_rng(s) for s in ss.spawn(2))
+    timings = Timings()
+    counts: dict[str, int] = dict.fromkeys(
+        ("slices_right", "slices_left", "triplets_right", "triplets_left", "pairs_tested", "fc_pairs", "ik_calls"), 0
+    )
+    result = GraspResult.start(obj, seed, stages)
+    prog = _Progress()
+
+    td: dict[str, float] = {}
+    pts, normals, _ = make_cloud(obj, pipeline.cloud, rng_cloud, td)
+    timings.cloud, timings.normals = td["cloud"], td["normals"]
+    cloud = Cloud(pts, normals)
+    result.n_points = len(cloud)
+    prog.passed("cloud")
+
+    ctx = SearchContext.from_description(description)
+    approach = APPROACH.build(pipeline.strategies["approach"], "pipeline.approach")
+    slicer = SLICER.build(pipeline.strategies["slicer"], "pipeline.slicer")
+    sampler = SAMPLER.build(pipeline.strategies["sampler"], "pipeline.sampler")
+    pairing = PAIRING.build(pipeline.strategies["pairing"], "pipeline.pairing")
+    metric = METRIC.build(pipeline.strategies["metric"], "pipeline.metric")
+
+    t = time.perf_counter()
+    ap = approach.compute(cloud, ctx)
+    timings.approach = (time.perf_counter() - t) * 1e3
+    prog.passed("approach")
+
+    sc = SearchCounts()
+    deadline = t_start + pipeline.search.time_budget_s
+    n_candidates = 0
+    goal = FAIL_ORDER.index(_last_fail_stage(stages))
+    try:
+        for axis in ap.axes:
+            if result.approach_axis is None:
+                result.approach_axis = axis
+            t = time.perf_counter()
+            sets = slicer.compute(cloud, axis, ap.origin, ctx)
+            timings.slicing += (time.perf_counter() - t) * 1e3
+            nonempty = {s: [x for x in sets[s].slices if len(x.indices) > 0] for s in sets}
+            counts["slices_right"] += len(nonempty["right"])
+            counts["slices_left"] += len(nonempty["left"])
+            if not nonempty["right"] or not nonempty["left"]:
+                continue
+            prog.passed("slicing")
+            r_dir = ctx.robot_direction(ap.origin, axis)
+            trip = {
+                s: LazyTriplets(lambda k, s=s: sampler.sample_slice(cloud, sets[s], k, r_dir, ctx, rng_sampler), len(sets[s].slices))
+                for s in ("right", "left")
+            }
+            order = pairing.order(len(trip["right"]), len(trip["left"]))
+            s_before = sc.search_s
+            gen = candidate_grasps(
+                cloud, trip["right"], trip["left"], order, metric, axis, sc, deadline, pipeline.search.max_pairs
+            )
+            for grasp in gen:
+                n_candidates += 1
+                prog.passed("force_closure")
+                if result.grasp is None or robot is None:
+                    result.grasp, result.approach_axis = grasp, axis
+                if robot is None:
+                    break
+                ok = robot.try_candidate(grasp, result, timings, counts, prog)
+                if ok or n_candidates >= pipeline.search.max_candidates:
+                    if ok:
+                        result.grasp, result.approach_axis = grasp, axis
+                    break
+            t_trip = trip["right"].elapsed_s + trip["left"].elapsed_s
+            timings.triplets += t_trip * 1e3
+            timings.grasp_search += (sc.search_s - s_before) * 1e3
+            nr, nl = trip["right"].n_triplets, trip["left"].n_triplets
+            counts["triplets_right"] += nr
+            counts["triplets_left"] += nl
+            if nr and nl:
+                prog.passed("triplets")
+            if prog.deepest >= goal or n_candidates >= pipeline.search.max_candidates:
+                break
+            if time.perf_counter() > deadline or sc.pairs_tested >= pipeline.search.max_pairs:
+                break
+    finally:
+        if robot is not None:
+            robot.close()
+    counts["pairs_tested"], counts["fc_pairs"] = sc.pairs_tested, sc.fc_pairs
+    result.counts = counts
+    result.success = prog.deepest >= goal
+    result.failed_stage = None if result.success else prog.failed_stage()
+    timings.total = (time.perf_counter() - t_start) * 1e3
+    result.timings = timings
+    return result
+
+
+def _last_fail_stage(stages: tuple[str, ...]) -> str:
+    return {"contacts": "force_closure", "ik": "ik", "plan": "planning", "execute": "execution"}[stages[-1]]

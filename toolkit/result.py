@@ -1,0 +1,117 @@
+"""The result of one grasp query and its JSON form (schema ``toolkit.grasp/1``, shared/INTERFACE.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from .contacts.types import Grasp
+from .objects import LoadedObject
+from .robot.description import FINGERS, SIDES
+
+SCHEMA = "toolkit.grasp/1"
+
+
+@dataclass
+class Timings:
+    """Milliseconds per stage; a stage that was not run stays 0."""
+
+    cloud: float = 0.0
+    normals: float = 0.0
+    approach: float = 0.0
+    slicing: float = 0.0
+    triplets: float = 0.0
+    grasp_search: float = 0.0
+    ik: float = 0.0
+    planning: float = 0.0
+    execution: float = 0.0
+    total: float = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: round(float(getattr(self, f.name)), 3) for f in fields(self)}
+
+
+def _l(a) -> list[float]:
+    return [float(x) for x in np.asarray(a, dtype=float).ravel()]
+
+
+@dataclass
+class GraspResult:
+    object_name: str
+    object_source: str
+    scale: float
+    pose: np.ndarray
+    seed: int
+    stages: tuple[str, ...]
+    n_points: int = 0
+    success: bool = False
+    failed_stage: str | None = None
+    approach_axis: np.ndarray | None = None
+    grasp: Grasp | None = None
+    ik: dict[str, Any] | None = None
+    plan: dict[str, Any] | None = None
+    execution: dict[str, Any] | None = None
+    timings: Timings = field(default_factory=Timings)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @classmethod
+    def start(cls, obj: LoadedObject, seed: int, stages: tuple[str, ...]) -> "GraspResult":
+        return cls(obj.name, obj.source, obj.scale, obj.pose, int(seed), tuple(stages))
+
+    def contacts(self) -> list[dict[str, Any]]:
+        if self.grasp is None:
+            return []
+        out = []
+        for k, (side, finger) in enumerate((s, f) for s in SIDES for f in FINGERS):
+            out.append({"hand": side, "finger": finger, "point": _l(self.grasp.points[k]), "normal": _l(self.grasp.normals[k])})
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        g = None
+        if self.grasp is not None:
+            q = self.grasp.quality
+            g = {
+                "contacts": self.contacts(),
+                "quality": {
+                    "metric": q.metric,
+                    "value": float(q.value),
+                    "force_closure": bool(q.force_closure),
+                    "mu": float(q.mu),
+                    "cone_edges": int(q.cone_edges),
+                    "torque_scale_m": float(q.torque_scale_m),
+                    "torque_origin": _l(q.torque_origin),
+                    "threshold": float(q.threshold),
+                },
+            }
+        return {
+            "schema": SCHEMA,
+            "object": {
+                "name": self.object_name,
+                "source": self.object_source,
+                "n_points": int(self.n_points),
+                "scale": float(self.scale),
+                "pose": {
+                    "position": _l(self.pose[:3, 3]),
+                    "quaternion_xyzw": _l(_quat(self.pose[:3, :3])),
+                },
+            },
+            "seed": int(self.seed),
+            "stages": list(self.stages),
+            "success": bool(self.success),
+            "failed_stage": self.failed_stage,
+            "approach_axis": None if self.approach_axis is None else _l(self.approach_axis),
+            "grasp": g,
+            "ik": self.ik if "ik" in self.stages else None,
+            "plan": self.plan if "plan" in self.stages else None,
+            "execution": self.execution if "execute" in self.stages else None,
+            "timings_ms": self.timings.as_dict(),
+            "counts": {k: int(v) for k, v in self.counts.items()},
+        }
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_quat()

@@ -1,0 +1,3 @@
+"""Imports every built-in strategy module so their decorators register them."""
+
+from .contacts import approach, metric, pairing, sampling, slicing  # noqa: F401
