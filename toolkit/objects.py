@@ -126,29 +126,34 @@ def load_object(
     path = Path(ref)
     if base_dir is not None and not path.is_absolute():
         path = Path(base_dir) / path
+    mesh = points = normals = None
     if not path.exists() and ref in catalog_names():
         e = get_entry(ref)
-        path = e.mesh_path()
-        s = e.scale * (scale if scale is not None else 1.0)
-        rot, mass, friction, name = _rot(e.rotation_rpy), e.mass_kg, e.friction, e.name
-    else:
-        if not path.exists():
-            raise InputError(
-                f"{ref}: no such file, and not a catalog object (known: {', '.join(catalog_names())})"
-            )
-        if path.is_dir():
-            raise InputError(f"{ref}: is a directory, expected a mesh or point-cloud file")
-        suf = path.suffix.lower()
-        if suf not in MESH_SUFFIXES | CLOUD_SUFFIXES:
-            raise InputError(
-                f"{ref}: unsupported file type '{suf}'; meshes: {' '.join(sorted(MESH_SUFFIXES))}, "
-                f"clouds: {' '.join(sorted(CLOUD_SUFFIXES))}"
-            )
-        s = scale if scale is not None else 1.0
-        name = path.stem
+        mesh = e.load_mesh()  # scaled, rotated, bbox centre at the origin, vertices merged
+        to_obj = mesh.metadata["file_to_object"]
+        if scale is not None:
+            mesh.apply_scale(scale)
+            to_obj = np.diag([scale, scale, scale, 1.0]) @ to_obj
+        s = float(np.cbrt(abs(np.linalg.det(to_obj[:3, :3]))))
+        mesh.apply_translation(np.asarray(position, float))
+        pose = to_obj.copy()
+        pose[:3, :3] /= s
+        pose[:3, 3] += np.asarray(position, float)
+        return LoadedObject(e.name, ref, s, pose, mesh, None, None, float(e.mass_kg), float(e.friction))
+    if not path.exists():
+        raise InputError(f"{ref}: no such file, and not a catalog object (known: {', '.join(catalog_names())})")
+    if path.is_dir():
+        raise InputError(f"{ref}: is a directory, expected a mesh or point-cloud file")
     suf = path.suffix.lower()
-    mesh = _load_mesh_file(path) if suf in MESH_SUFFIXES else None
-    points = normals = None
+    if suf not in MESH_SUFFIXES | CLOUD_SUFFIXES:
+        raise InputError(
+            f"{ref}: unsupported file type '{suf}'; meshes: {' '.join(sorted(MESH_SUFFIXES))}, "
+            f"clouds: {' '.join(sorted(CLOUD_SUFFIXES))}"
+        )
+    s = scale if scale is not None else 1.0
+    name = path.stem
+    if suf in MESH_SUFFIXES:
+        mesh = _load_mesh_file(path)
     if mesh is None:
         if suf not in CLOUD_SUFFIXES:
             raise InputError(f"{ref}: the mesh has no faces")
@@ -179,6 +184,9 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
     Returns (points (n,3), normals (n,3), viewpoint or None)."""
     import time
 
+    from .cloud import open3d
+
+    open3d()  # the import (~0.7 s, once per process) is not the normals' time
     t0 = time.perf_counter()
     viewpoint = None
     ref = None

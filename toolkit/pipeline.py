@@ -21,7 +21,7 @@ from .contacts.types import SearchContext
 from .errors import ConfigError
 from .objects import CloudConfig, LoadedObject, load_object, make_cloud
 from .registry import APPROACH, FAMILIES, METRIC, PAIRING, SAMPLER, SLICER, StrategyConfig, format_validation_error
-from .result import GraspResult, Timings
+from .result import GraspResult, SearchTrace, Timings
 from .robot.description import RobotDescription, default_description
 
 STAGES = ("contacts", "ik", "plan", "execute")
@@ -33,8 +33,9 @@ class SearchConfig(BaseModel):
     """Budgets of the grasp search (the ``search:`` block)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    max_pairs: int = Field(2_000_000, ge=1, description="most triplet pairs tested per query")
-    time_budget_s: float = Field(30.0, gt=0, description="wall-clock budget of the whole search")
+    max_pairs_per_axis: int = Field(200_000, ge=1, description="most triplet pairs tested per approach axis")
+    max_hulls_per_axis: int = Field(400, ge=1, description="most exact Q1 hulls built per approach axis")
+    time_budget_s: float = Field(60.0, gt=0, description="wall-clock safety net for the whole query")
     max_candidates: int = Field(200, ge=1, description="most accepted grasps handed to IK/planning")
 
 
@@ -245,19 +246,24 @@ def run_query(
             order = pairing.order(len(trip["right"]), len(trip["left"]))
             s_before = sc.search_s
             gen = candidate_grasps(
-                cloud, trip["right"], trip["left"], order, metric, axis, sc, deadline, pipeline.search.max_pairs
+                cloud, trip["right"], trip["left"], order, metric, axis, sc, deadline,
+                pipeline.search.max_pairs_per_axis, pipeline.search.max_hulls_per_axis,
             )
+            if result.trace is None or result.grasp is None:
+                result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
             for grasp in gen:
                 n_candidates += 1
                 prog.passed("force_closure")
                 if result.grasp is None or robot is None:
                     result.grasp, result.approach_axis = grasp, axis
+                    result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
                 if robot is None:
                     break
                 ok = robot.try_candidate(grasp, result, timings, counts, prog)
                 if ok or n_candidates >= pipeline.search.max_candidates:
                     if ok:
                         result.grasp, result.approach_axis = grasp, axis
+                        result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
                     break
             t_trip = trip["right"].elapsed_s + trip["left"].elapsed_s
             timings.triplets += t_trip * 1e3
@@ -269,7 +275,7 @@ def run_query(
                 prog.passed("triplets")
             if prog.deepest >= goal or n_candidates >= pipeline.search.max_candidates:
                 break
-            if time.perf_counter() > deadline or sc.pairs_tested >= pipeline.search.max_pairs:
+            if time.perf_counter() > deadline:
                 break
     finally:
         if robot is not None:

@@ -111,7 +111,7 @@ class Registry:
         """(name, first docstring line, {param: default}) for every strategy."""
         for name in self.names():
             cls = self._classes[name]
-            doc = (cls.__doc__ or "").strip().splitlines()
+            doc = [" ".join((cls.__doc__ or "").strip().split("\n\n")[0].split())]
             params = {
                 k: (None if f.is_required() else f.get_default(call_default_factory=True))
                 for k, f in cls.Config.model_fields.items()

@@ -37,6 +37,17 @@ def _l(a) -> list[float]:
     return [float(x) for x in np.asarray(a, dtype=float).ravel()]
 
 
+@dataclass(frozen=True)
+class SearchTrace:
+    """What the search looked at for the reported axis (for pictures; not in the JSON)."""
+
+    cloud: object  # toolkit.cloud.Cloud
+    axis: np.ndarray  # (3,) approach axis a
+    origin: np.ndarray  # (3,) barycenter O
+    robot_direction: np.ndarray  # (3,) unit, towards the robot, orthogonal to a
+    slices: dict  # "right"/"left" -> contacts.types.SliceSet
+
+
 @dataclass
 class GraspResult:
     object_name: str
@@ -55,6 +66,7 @@ class GraspResult:
     execution: dict[str, Any] | None = None
     timings: Timings = field(default_factory=Timings)
     counts: dict[str, int] = field(default_factory=dict)
+    trace: SearchTrace | None = None
 
     @classmethod
     def start(cls, obj: LoadedObject, seed: int, stages: tuple[str, ...]) -> "GraspResult":

@@ -34,5 +34,6 @@ hand:
   finger_length_m: 0.136   # sets MaxSlice: slices reach this deep from each extreme
 workspace:
   # Default object placement: the object's bounding-box centre goes here (world frame, m),
-  # in front of and below the shoulders, between the two arms.
-  object_position: [0.0, -0.55, 0.30]
+  # in front of and below the shoulders, between the two arms. The robot faces +y (its right arm
+  # is at +x), so the object is on the +y side.
+  object_position: [0.0, 0.55, 0.30]

@@ -146,7 +146,9 @@ class _TripletSampler:
 class _Common(StrategyConfig):
     nmax: int = Field(200, ge=1, description="nmax: most triplets kept per slice")
     min_quality: float = Field(0.5, ge=0.0, le=1.0, description="mQ: minimum triangle quality, eq. (5)")
-    normal_margin: float = Field(0.0, ge=0.0, lt=1.0, description="|n . r| below this: neither thumb nor finger point")
+    normal_margin: float = Field(
+        0.2, ge=0.0, lt=1.0, description="|n . r| below this: neither thumb nor finger point (paper: 0)"
+    )
     max_draw_factor: int = Field(20, ge=1, description="stop after this many draws per wanted triplet")
 
 

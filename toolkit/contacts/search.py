@@ -42,14 +42,23 @@ def candidate_grasps(
     counts: SearchCounts,
     deadline: float,
     max_pairs: int,
+    max_hulls: int,
 ) -> Iterator[Grasp]:
     """Yield accepted grasps in the order of ``level_pairs`` then (right row, left column).
+
+    Stops after ``max_pairs`` pairs or ``max_hulls`` hulls (counted in ``counts`` from the
+    values it has on entry, so one budget can span several calls) or at ``deadline``.
 
     For the Ferrari-Canny metric with torques about the object, the support function
     of every triplet's cone wrenches is computed once, so the upper bound of Q1 for all
     pairs of a level pair is one vectorised max/min; only pairs whose bound reaches the
     threshold get the exact gate and a hull.  Other metrics are evaluated pair by pair."""
     o, radius = cloud.barycenter, cloud.radius
+    pairs_end, hulls_end = counts.pairs_tested + max_pairs, counts.hulls + max_hulls
+
+    def spent() -> bool:
+        return counts.pairs_tested >= pairs_end or counts.hulls >= hulls_end or time.perf_counter() > deadline
+
     P, N = cloud.points, cloud.normals
     fast = isinstance(metric, FerrariCanny) and metric.config.torque_origin == "object" and metric._dirs is not None
     if fast:
@@ -77,12 +86,16 @@ def candidate_grasps(
             (Wr, Hr), (Wl, Hl) = cache[("r", i)], cache[("l", j)]
             rows_per = max(1, SCREEN_CHUNK // len(tl))
             for r0 in range(0, len(tr), rows_per):
-                if counts.pairs_tested >= max_pairs or time.perf_counter() > deadline:
+                if spent():
                     counts.search_s += time.perf_counter() - t0
                     return
                 upper = np.maximum(Hr[r0 : r0 + rows_per, None, :], Hl[None, :, :]).min(axis=2)
                 base = counts.pairs_tested
                 for h in np.flatnonzero(upper.reshape(-1) >= thr):
+                    if counts.hulls >= hulls_end or time.perf_counter() > deadline:
+                        counts.pairs_tested = base + int(h)
+                        counts.search_s += time.perf_counter() - t0
+                        return
                     a, b = r0 + h // len(tl), h % len(tl)
                     W = np.concatenate([Wr[a], Wl[b]])
                     if not strict_force_closure(W):
@@ -101,7 +114,7 @@ def candidate_grasps(
         else:
             for a in range(len(tr)):
                 for b in range(len(tl)):
-                    if counts.pairs_tested >= max_pairs or time.perf_counter() > deadline:
+                    if spent():
                         return
                     t0 = time.perf_counter()
                     idx = np.concatenate([tr.idx[a], tl.idx[b]])

@@ -1,0 +1,105 @@
+"""Tests of toolkit.viz.plot_contacts (PNG of the cloud, slices and contacts, Fig. 6 style)."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from toolkit.pipeline import run_query
+from toolkit.viz import plot_contacts
+
+MIN_BYTES = 20_000
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    """A real query on a 0.30 x 0.19 x 0.19 m ellipsoid (20k points), with a grasp."""
+    m = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    m.apply_scale([0.15, 0.095, 0.095])
+    path = tmp_path_factory.mktemp("viz") / "ell.obj"
+    m.export(path)
+    r = run_query(str(path), seed=0)
+    assert r.grasp is not None and r.trace is not None, r.failed_stage
+    return r
+
+
+def _check_png(path, min_bytes=MIN_BYTES):
+    assert path.is_file()
+    assert path.stat().st_size > min_bytes
+    with Image.open(path) as im:
+        assert im.format == "PNG"
+        w, h = im.size
+        im.load()
+    assert w >= 1200 and h >= 600 and w > h  # two panels side by side
+    return w, h
+
+
+def test_with_grasp_writes_png_and_creates_parents(result, tmp_path):
+    out = tmp_path / "a" / "b" / "grasp.png"
+    got = plot_contacts(result, out)
+    assert got == out
+    _check_png(out)
+
+
+def test_accepts_str_path_and_title(result, tmp_path):
+    got = plot_contacts(result, str(tmp_path / "t.png"), title="ellipsoid, seed 0")
+    _check_png(got)
+
+
+def test_without_grasp(result, tmp_path):
+    failed = dataclasses.replace(result, grasp=None, success=False, failed_stage="force_closure")
+    out = plot_contacts(failed, tmp_path / "nograsp" / "x.png")
+    _check_png(out)
+
+
+def test_without_trace(result, tmp_path):
+    """A query that stopped before slicing has no trace: still a picture (text only)."""
+    bare = dataclasses.replace(result, grasp=None, trace=None, success=False, failed_stage="slicing")
+    out = plot_contacts(bare, tmp_path / "bare.png")
+    _check_png(out, min_bytes=5_000)
+
+
+def test_drawing_changes_the_pixels(result, tmp_path):
+    """The grasp adds markers: the two pictures differ, and both are mostly not blank."""
+    a = plot_contacts(result, tmp_path / "a.png")
+    b = plot_contacts(dataclasses.replace(result, grasp=None, failed_stage="force_closure"), tmp_path / "b.png")
+    A = np.asarray(Image.open(a).convert("RGB"), dtype=np.int16)
+    B = np.asarray(Image.open(b).convert("RGB"), dtype=np.int16)
+    assert A.shape == B.shape
+    assert (np.abs(A - B).sum(axis=2) > 30).mean() > 0.002
+    # saturated red and blue pixels: right (warm) and left (cool) slices and contacts
+    red = (A[..., 0] > 150) & (A[..., 2] < 90)
+    blue = (A[..., 2] > 120) & (A[..., 0] < 90)
+    assert red.mean() > 0.005 and blue.mean() > 0.005
+
+
+def test_small_max_points(result, tmp_path):
+    _check_png(plot_contacts(result, tmp_path / "small.png", max_points=300), min_bytes=10_000)
+    with pytest.raises(ValueError):
+        plot_contacts(result, tmp_path / "bad.png", max_points=0)
+
+
+def test_no_pyplot_state_and_fast(result, tmp_path):
+    had_pyplot = "matplotlib.pyplot" in sys.modules
+    plot_contacts(result, tmp_path / "warm.png")  # warm-up (imports)
+    best = min(_timed(plot_contacts, result, tmp_path / f"t{k}.png") for k in range(2))
+    assert result.n_points >= 20_000
+    assert best < 1.5, f"plot took {best:.2f} s"
+    if not had_pyplot:
+        assert "matplotlib.pyplot" not in sys.modules
+    else:
+        import matplotlib.pyplot as plt
+
+        assert plt.get_fignums() == []
+
+
+def _timed(f, *args) -> float:
+    t = time.perf_counter()
+    f(*args)
+    return time.perf_counter() - t

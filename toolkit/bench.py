@@ -1,0 +1,161 @@
+"""Benchmarks behind ``toolkit bench``: each returns rows (dicts) of measured figures.
+
+Figures are medians over repetitions in one process; compare ratios within a run,
+these machines are shared.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import numpy as np
+
+from .cloud import Cloud, estimate_normals
+from .contacts.types import SearchContext
+from .registry import APPROACH, SLICER
+from .robot.description import default_description
+
+
+def _ellipsoid_cloud(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n points on a 0.30 x 0.19 x 0.19 m ellipsoid (rugby-ball size) with their true normals."""
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    ax = np.array([0.15, 0.095, 0.095])
+    p = u * ax
+    nrm = p / ax**2
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return p + default_description().object_position, nrm
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_cloud(sizes: list[int], repeats: int = 7) -> list[dict]:
+    """Normals (k=12 plane fit, open3d) + approach (closest_to_v) + slicing (planar) per size.
+
+    Peak memory is the process's maximum RSS after that size (it only grows, so sizes
+    run in increasing order)."""
+    ctx = SearchContext.from_description(default_description())
+    approach = APPROACH.build("closest_to_v")
+    slicer = SLICER.build("planar")
+    rng = np.random.default_rng(0)
+    rows = []
+    estimate_normals(*_ellipsoid_cloud(1000, rng)[:1])  # import/warm-up outside the figures
+    for n in sorted(sizes):
+        pts, ref = _ellipsoid_cloud(n, rng)
+        tn, ta, ts = [], [], []
+        reps = repeats if n <= 200_000 else max(1, repeats // 3)
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            nrm = estimate_normals(pts, 12, reference_normals=ref)
+            t1 = time.perf_counter()
+            cloud = Cloud(pts, nrm)
+            ap = approach.compute(cloud, ctx)
+            t2 = time.perf_counter()
+            slicer.compute(cloud, ap.axes[0], ap.origin, ctx)
+            t3 = time.perf_counter()
+            tn.append(t1 - t0), ta.append(t2 - t1), ts.append(t3 - t2)
+        med = lambda x: float(np.median(x) * 1e3)  # noqa: E731
+        rows.append(
+            {
+                "points": n,
+                "normals_ms": med(tn),
+                "approach_ms": med(ta),
+                "slicing_ms": med(ts),
+                "total_ms": med(np.add(np.add(tn, ta), ts)),
+                "us_per_point": med(np.add(np.add(tn, ta), ts)) * 1e3 / n,
+                "peak_rss_mb": _peak_rss_mb(),
+                "repeats": reps,
+            }
+        )
+    return rows
+
+
+def bench_search(objects: str, seeds: int, samplers: list[str], cloud: str = "surface") -> list[dict]:
+    """Force-closure rate (paper settings: mu 0.4, threshold 0.03) and stage times per object."""
+    from .catalog import catalog_names
+    from .objects import load_object
+    from .pipeline import resolve_pipeline, run_query
+
+    names = catalog_names() if objects == "all" else [s.strip() for s in objects.split(",") if s.strip()]
+    rows = []
+    for sampler in samplers:
+        pipe = resolve_pipeline({"sampler": {"name": sampler}, "cloud": {"name": cloud}})
+        for name in names:
+            obj = load_object(name)
+            res = [run_query(obj, pipe, seed=s, stages="contacts") for s in range(seeds)]
+            ok = [r for r in res if r.success]
+            t = lambda k: float(np.median([getattr(r.timings, k) for r in res]))  # noqa: E731
+            search = [r.timings.triplets + r.timings.grasp_search for r in res]
+            proc = [r.timings.normals + r.timings.approach + r.timings.slicing for r in res]
+            rows.append(
+                {
+                    "sampler": sampler,
+                    "object": name,
+                    "points": int(np.median([r.n_points for r in res])),
+                    "fc_rate": len(ok) / len(res),
+                    "quality_median": float(np.median([r.grasp.quality.value for r in ok])) if ok else 0.0,
+                    "processing_ms": float(np.median(proc)),
+                    "normals_ms": t("normals"),
+                    "triplets_ms": t("triplets"),
+                    "pairing_fc_ms": t("grasp_search"),
+                    "search_ms": float(np.median(search)),
+                    "search_p90_ms": float(np.percentile(search, 90)),
+                    "pairs_median": int(np.median([r.counts["pairs_tested"] for r in res])),
+                    "failed": ",".join(sorted({r.failed_stage for r in res if not r.success})) or "-",
+                }
+            )
+    return rows
+
+
+def bench_metric(n_grasps: int = 300, seed: int = 0) -> list[dict]:
+    """The exact gate and Q1 against a plain qhull hull (scipy defaults) on random grasps
+    of a rugby-ball-sized ellipsoid, for 4, 8 and 16 cone edges."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    from .contacts.metric import hull_epsilon, primitive_wrenches, strict_force_closure
+
+    rng = np.random.default_rng(seed)
+    pts, nrm = _ellipsoid_cloud(20000, rng)
+    o = pts.mean(axis=0)
+    radius = float(np.linalg.norm(pts - o, axis=1).max())
+    rows = []
+    for edges in (4, 8, 16):
+        tg, tq, th, diffs, n_fc, n = [], [], [], [], 0, 0
+        while n_fc < n_grasps and n < 50 * n_grasps:
+            n += 1
+            idx = rng.choice(len(pts), 6, replace=False)
+            W = primitive_wrenches(pts[idx], nrm[idx], 0.4, edges, o, radius)
+            t0 = time.perf_counter()
+            fc = strict_force_closure(W)
+            t1 = time.perf_counter()
+            tg.append(t1 - t0)
+            if not fc:
+                continue
+            n_fc += 1
+            t2 = time.perf_counter()
+            q = hull_epsilon(W)
+            t3 = time.perf_counter()
+            try:
+                h = ConvexHull(W)
+                ref = max(float((-h.equations[:, -1]).min()), 0.0)
+            except QhullError:
+                ref = 0.0
+            t4 = time.perf_counter()
+            tq.append(t3 - t2), th.append(t4 - t3), diffs.append(abs(q - ref))
+        rows.append(
+            {
+                "cone_edges": edges,
+                "grasps_drawn": n,
+                "force_closure": n_fc,
+                "gate_us_median": float(np.median(tg) * 1e6),
+                "gate_us_p99": float(np.percentile(tg, 99) * 1e6),
+                "q1_ms_median": float(np.median(tq) * 1e3),
+                "plain_qhull_ms_median": float(np.median(th) * 1e3),
+                "speedup": float(np.median(th) / np.median(tq)),
+                "max_abs_diff": float(max(diffs) if diffs else 0.0),
+            }
+        )
+    return rows

@@ -1,0 +1,288 @@
+"""The ``toolkit`` command line (shared/INTERFACE.md).
+
+Exit codes: 0 done; 1 ran but found no grasp / some trials failed; 2 bad input or usage
+(one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .errors import InputError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Bimanual grasps of bulky objects with two anthropomorphic hands.",
+)
+bench_app = typer.Typer(add_completion=False, no_args_is_help=True, help="Benchmarks that print their figures.")
+app.add_typer(bench_app, name="bench")
+
+
+def _fail(msg: str) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+@contextlib.contextmanager
+def stdout_to_stderr(active: bool = True):
+    """Send everything written to fd 1 (C libraries included: PyBullet prints at import)
+    to stderr, so that --json output is the only thing on stdout."""
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    old = sys.stdout
+    sys.stdout = sys.stderr
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+        sys.stdout = old
+
+
+def _load_yaml(path: Path, what: str) -> dict:
+    import yaml
+
+    if not path.exists():
+        _fail(f"{path}: no such {what} file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        _fail(f"{path}:{where} not valid YAML ({getattr(e, 'problem', e)})")
+    except OSError as e:
+        _fail(f"{path}: cannot read ({e.strerror})")
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        _fail(f"{path}: expected a mapping at the top level")
+    return data
+
+
+@app.command()
+def grasp(
+    object: str = typer.Argument(..., help="catalog name (toolkit objects) or a mesh / point-cloud file"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the query"),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML with a pipeline: block (as in experiment files)"),
+    approach: Optional[str] = typer.Option(None, "--approach", help="approach strategy name"),
+    slicer: Optional[str] = typer.Option(None, "--slicer", help="slicer strategy name"),
+    sampler: Optional[str] = typer.Option(None, "--sampler", help="triplet sampler name"),
+    metric: Optional[str] = typer.Option(None, "--metric", help="force-closure metric name"),
+    ik: Optional[str] = typer.Option(None, "--ik", help="IK solver name"),
+    planner: Optional[str] = typer.Option(None, "--planner", help="motion planner name"),
+    stages: str = typer.Option("execute", "--stages", help="run up to and including: contacts|ik|plan|execute"),
+    points: Optional[int] = typer.Option(None, "--points", help="surface samples for meshes"),
+    scale: Optional[float] = typer.Option(None, "--scale", help="multiply file coordinates (0.001 for mm)"),
+    cloud: Optional[str] = typer.Option(None, "--cloud", help="surface (mesh sampling) or scan (synthetic depth camera)"),
+    as_json: bool = typer.Option(False, "--json", help="print the result as JSON (schema toolkit.grasp/1)"),
+    out: Optional[Path] = typer.Option(None, "--out", help="directory for pictures of the result"),
+) -> None:
+    """One bimanual grasp query on one object."""
+    from .errors import ToolkitError
+
+    code = 0
+    with stdout_to_stderr(as_json):
+        try:
+            from .pipeline import override, resolve_pipeline, run_query, stages_upto
+
+            raw = {}
+            if config is not None:
+                data = _load_yaml(config, "config")
+                extra = set(data) - {"pipeline"}
+                if extra:
+                    _fail(f"{config}: unknown key '{sorted(extra)[0]}'; allowed: pipeline")
+                raw = data.get("pipeline") or {}
+                if not isinstance(raw, dict):
+                    _fail(f"{config}: pipeline: expected a mapping")
+            raw = dict(raw)
+            if points is not None or cloud is not None:
+                c = dict(raw.get("cloud") or {})
+                if points is not None:
+                    c["points"] = points
+                if cloud is not None:
+                    c["name"] = cloud
+                raw["cloud"] = c
+            pipe = resolve_pipeline(raw, where=f"{config}:pipeline" if config else "pipeline")
+            for fam, name in (
+                ("approach", approach), ("slicer", slicer), ("sampler", sampler),
+                ("metric", metric), ("ik", ik), ("planner", planner),
+            ):
+                if name is not None:
+                    pipe = override(pipe, fam, name)
+            st = stages_upto(stages)
+            result = run_query(object, pipe, seed=seed, stages=st, scale=scale)
+            if out is not None:
+                from .viz import plot_contacts
+
+                out.mkdir(parents=True, exist_ok=True)
+                png = plot_contacts(result, out / f"{result.object_name}_seed{seed}_contacts.png")
+                typer.echo(f"wrote {png}", err=True)
+        except InputError as e:
+            _fail(str(e))
+        except ToolkitError as e:  # a valid query the toolkit could not serve
+            _fail(str(e))
+        doc = result.to_json()
+        code = 0 if result.success else 1
+    if as_json:
+        typer.echo(json.dumps(doc, indent=2))
+    else:
+        _print_summary(doc)
+    raise typer.Exit(code)
+
+
+def _print_summary(doc: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    o = doc["object"]
+    status = "[green]grasp found[/]" if doc["success"] else f"[red]no grasp[/] (failed at {doc['failed_stage']})"
+    con.print(f"[bold]{o['name']}[/] ({o['n_points']} points, seed {doc['seed']}): {status}")
+    g = doc["grasp"]
+    if g:
+        q = g["quality"]
+        con.print(
+            f"quality {q['metric']} = {q['value']:.4f} (threshold {q['threshold']}, mu {q['mu']}, "
+            f"{q['cone_edges']} cone edges, torque length {q['torque_scale_m']:.3f} m)"
+        )
+        t = Table("hand", "finger", "point (m)", "normal")
+        for c in g["contacts"]:
+            t.add_row(c["hand"], c["finger"], " ".join(f"{x:+.3f}" for x in c["point"]), " ".join(f"{x:+.2f}" for x in c["normal"]))
+        con.print(t)
+    tm = doc["timings_ms"]
+    con.print("times (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if v))
+    con.print("counts: " + ", ".join(f"{k} {v}" for k, v in doc["counts"].items()))
+
+
+@app.command()
+def objects() -> None:
+    """List the object catalog (name, source, size, points)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from .catalog import load_catalog
+
+    try:
+        cat = load_catalog()
+    except InputError as e:
+        _fail(str(e))
+    t = Table("name", "source", "size (m)", "points", "mass (kg)", "mu", "description")
+    for name, e in cat.items():
+        try:
+            m = e.load_mesh()
+        except InputError as err:
+            _fail(str(err))
+        ext = m.bounds[1] - m.bounds[0]
+        t.add_row(name, e.source, " x ".join(f"{x:.2f}" for x in ext), "mesh (20000 sampled)", f"{e.mass_kg:g}", f"{e.friction:g}", e.description)
+    Console(width=200).print(t)
+
+
+@app.command()
+def strategies() -> None:
+    """List every registered strategy per family, with its parameters and defaults."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from .registry import FAMILIES
+
+    con = Console(width=200)
+    for fam, reg in FAMILIES.items():
+        rows = list(reg.describe())
+        t = Table("name", "parameters (defaults)", "what it does", title=f"{fam}: {reg.doc}", title_justify="left")
+        for name, doc, params in rows:
+            t.add_row(name, ", ".join(f"{k}={v!r}" for k, v in params.items()) or "-", doc)
+        if not rows:
+            t.add_row("(none registered)", "", "")
+        con.print(t)
+
+
+@bench_app.command("cloud")
+def bench_cloud(
+    sizes: str = typer.Option("10000,20000,50000,100000,300000,1000000", help="cloud sizes, comma separated"),
+    repeats: int = typer.Option(7, help="repetitions per size (median reported)"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Cloud processing (normals + approach + slicing) against cloud size, with peak memory."""
+    from .bench import bench_cloud as run
+
+    with stdout_to_stderr(as_json):
+        try:
+            rows = run([int(s) for s in sizes.split(",")], repeats)
+        except ValueError:
+            _fail(f"--sizes: expected comma-separated integers, got {sizes!r}")
+    _emit(rows, as_json, "cloud processing (ms, median)")
+
+
+@bench_app.command("search")
+def bench_search(
+    objects: str = typer.Option("all", help="catalog names, comma separated, or 'all'"),
+    seeds: int = typer.Option(30, help="seeds per object"),
+    samplers: str = typer.Option("random,opposed,cross_slice", help="samplers to compare"),
+    cloud: str = typer.Option("surface", help="surface or scan"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Contact search on catalog objects: force-closure rate and times per sampler."""
+    from .bench import bench_search as run
+
+    with stdout_to_stderr(as_json):
+        try:
+            rows = run(objects, seeds, samplers.split(","), cloud)
+        except InputError as e:
+            _fail(str(e))
+    _emit(rows, as_json, f"contact search ({cloud} clouds, {seeds} seeds)")
+
+
+@bench_app.command("metric")
+def bench_metric(
+    grasps: int = typer.Option(300, help="random force-closure grasps"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Force-closure gate and Q1 against a plain qhull hull of the same wrenches."""
+    from .bench import bench_metric as run
+
+    with stdout_to_stderr(as_json):
+        rows = run(grasps)
+    _emit(rows, as_json, "force-closure metric")
+
+
+def _emit(rows: list[dict], as_json: bool, title: str) -> None:
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    if not rows:
+        typer.echo("(no rows)")
+        return
+    t = Table(*rows[0].keys(), title=title, title_justify="left")
+    for r in rows:
+        t.add_row(*(f"{v:.4g}" if isinstance(v, float) else str(v) for v in r.values()))
+    Console(width=220).print(t)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()
