@@ -189,7 +189,13 @@ def run_query(
         obj = load_object(obj, scale=scale, position=description.object_position)
     robot = None
     if len(stages) > 1:
-        from .robot_stages import RobotStages  # the simulator only when a robot stage is asked for
+        try:
+            from .robot_stages import RobotStages  # the simulator only when a robot stage is asked for
+        except ImportError:
+            raise ConfigError(
+                f"stage {stages[1]!r} needs the robot stages, which this version does not have yet; "
+                "use --stages contacts"
+            ) from None
 
         robot = RobotStages.create(obj, pipeline, description, stages)
 

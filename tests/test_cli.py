@@ -1,0 +1,167 @@
+"""The command line as a user meets it: JSON on stdout, one-line errors with exit 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "toolkit", *args], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
+
+
+def assert_clean_error(p: subprocess.CompletedProcess, *needles: str) -> None:
+    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr, p.stderr
+    err = p.stderr.strip()
+    for n in needles:
+        assert n in err, err
+
+
+@pytest.fixture(scope="module")
+def ellipsoid_npy(tmp_path_factory) -> Path:
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(8000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    path = tmp_path_factory.mktemp("clouds") / "ellipsoid.npy"
+    np.save(path, u * [0.15, 0.095, 0.095])
+    return path
+
+
+def test_grasp_contacts_json_on_a_catalog_object():
+    p = run("grasp", "rugbyball", "--stages", "contacts", "--json", "--seed", "3")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)  # nothing but the JSON on stdout
+    assert doc["schema"] == "toolkit.grasp/1"
+    assert doc["success"] is True and doc["failed_stage"] is None
+    assert doc["stages"] == ["contacts"]
+    assert doc["ik"] is None and doc["plan"] is None and doc["execution"] is None
+    cs = doc["grasp"]["contacts"]
+    assert [(c["hand"], c["finger"]) for c in cs] == [
+        (h, f) for h in ("right", "left") for f in ("thumb", "index", "middle")
+    ]
+    for c in cs:
+        assert np.linalg.norm(c["normal"]) == pytest.approx(1.0, abs=1e-6)
+    q = doc["grasp"]["quality"]
+    assert q["force_closure"] and q["value"] >= q["threshold"] == 0.03 and q["mu"] == 0.4
+    assert set(doc["timings_ms"]) == {
+        "cloud", "normals", "approach", "slicing", "triplets", "grasp_search", "ik", "planning", "execution", "total"
+    }
+    assert doc["counts"]["fc_pairs"] >= 1 and doc["counts"]["pairs_tested"] >= 1
+    assert doc["object"]["n_points"] == 20000
+    assert np.linalg.norm(doc["approach_axis"]) == pytest.approx(1.0)
+
+
+def test_grasp_on_a_point_cloud_file_with_scale(ellipsoid_npy, tmp_path):
+    mm = tmp_path / "ellipsoid_mm.xyz"
+    np.savetxt(mm, np.load(ellipsoid_npy) * 1000.0)
+    p = run("grasp", str(mm), "--scale", "0.001", "--stages", "contacts", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["object"]["scale"] == 0.001 and doc["object"]["n_points"] == 8000
+    # the pose maps file coordinates (times scale) to the world
+    pose = doc["object"]["pose"]
+    pt = np.loadtxt(mm)[0] * 0.001
+    from scipy.spatial.transform import Rotation
+
+    world = Rotation.from_quat(pose["quaternion_xyzw"]).apply(pt) + pose["position"]
+    contacts = np.array([c["point"] for c in doc["grasp"]["contacts"]])
+    assert np.linalg.norm(contacts - world, axis=1).max() < 0.5  # same place in the world
+
+
+def test_no_grasp_is_exit_1_with_failed_stage(ellipsoid_npy, tmp_path):
+    cfg = tmp_path / "impossible.yaml"
+    cfg.write_text("pipeline:\n  metric: {name: ferrari_canny, threshold: 5.0}\n  search: {max_pairs_per_axis: 2000}\n")
+    p = run("grasp", str(ellipsoid_npy), "--config", str(cfg), "--stages", "contacts", "--json")
+    assert p.returncode == 1, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["success"] is False and doc["failed_stage"] == "force_closure" and doc["grasp"] is None
+
+
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        (["grasp", "no_such_object", "--stages", "contacts"], ["no_such_object", "rugbyball"]),
+        (["grasp", "rugbyball", "--sampler", "nope", "--stages", "contacts"], ["sampler", "nope", "random"]),
+        (["grasp", "rugbyball", "--stages", "everything"], ["--stages", "contacts"]),
+        (["grasp", "rugbyball", "--scale", "-1", "--stages", "contacts"], ["--scale"]),
+    ],
+)
+def test_bad_arguments(args, needles):
+    assert_clean_error(run(*args), *needles)
+
+
+@pytest.mark.parametrize(
+    "content, needles",
+    [
+        ("pipeline:\n  sampler: {name: random, nmaxx: 3}\n", ["sampler.nmaxx", "unknown key"]),
+        ("pipeline:\n  sampler: {name: random, nmax: many}\n", ["sampler.nmax"]),
+        ("pipeline:\n  samplr: {name: random}\n", ["samplr", "allowed"]),
+        ("pipeline: [1, 2\n", ["not valid YAML"]),
+        ("pipelines: {}\n", ["pipelines"]),
+    ],
+)
+def test_bad_config_files(tmp_path, content, needles):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(content)
+    assert_clean_error(run("grasp", "rugbyball", "--config", str(cfg), "--stages", "contacts"), *needles)
+
+
+def _npy(tmp_path: Path, name: str, a: np.ndarray) -> str:
+    path = tmp_path / name
+    np.save(path, a)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "make, needle",
+    [
+        (lambda: np.zeros((0, 3)), "empty"),
+        (lambda: np.full((500, 3), np.nan), "NaN"),
+        (lambda: np.c_[np.random.default_rng(0).uniform(size=(500, 2)), np.zeros(500)], "flat"),
+        (lambda: np.outer(np.linspace(0, 1, 500), [1.0, 2.0, 3.0]), "collinear"),
+        (lambda: np.random.default_rng(0).normal(size=(500, 3)) * 0.01, "two-hand grasp"),
+        (lambda: np.zeros((10, 4)), "shape"),
+    ],
+)
+def test_bad_clouds(tmp_path, make, needle):
+    p = run("grasp", _npy(tmp_path, "bad.npy", make()), "--stages", "contacts", "--json")
+    assert_clean_error(p, needle)
+    assert p.stdout == ""
+
+
+def test_unreadable_and_unsupported_files(tmp_path):
+    bad = tmp_path / "broken.ply"
+    bad.write_bytes(b"ply\nformat nonsense\n")
+    p = run("grasp", str(bad), "--stages", "contacts")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    other = tmp_path / "thing.docx"
+    other.write_text("x")
+    assert_clean_error(run("grasp", str(other), "--stages", "contacts"), "unsupported file type")
+
+
+def test_objects_and_strategies_list():
+    p = run("objects")
+    assert p.returncode == 0, p.stderr
+    for name in ("rugbyball", "wheel", "detergent", "detergent2", "football", "pan", "wood", "package", "ironmanmask", "angrybird"):
+        assert name in p.stdout
+    p = run("strategies")
+    assert p.returncode == 0, p.stderr
+    for name in ("closest_to_v", "planar", "random", "opposed", "cross_slice", "level_by_level", "ferrari_canny"):
+        assert name in p.stdout
+
+
+def test_out_writes_the_contact_picture(tmp_path):
+    p = run("grasp", "wheel", "--stages", "contacts", "--out", str(tmp_path / "pics"))
+    assert p.returncode == 0, p.stderr
+    pngs = list((tmp_path / "pics").glob("*.png"))
+    assert len(pngs) == 1 and pngs[0].stat().st_size > 20_000
