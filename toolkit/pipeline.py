@@ -20,7 +20,7 @@ from .contacts.search import SearchCounts, candidate_grasps
 from .contacts.types import SearchContext
 from .errors import ConfigError
 from .objects import CloudConfig, LoadedObject, load_object, make_cloud
-from .registry import APPROACH, FAMILIES, METRIC, PAIRING, SAMPLER, SLICER, StrategyConfig, format_validation_error
+from .registry import FAMILIES, StrategyConfig, format_validation_error
 from .result import GraspResult, SearchTrace, Timings
 from .robot.description import RobotDescription, default_description
 
@@ -57,9 +57,14 @@ class Pipeline:
     cloud: CloudConfig
     search: SearchConfig
     strategies: dict[str, dict[str, Any]]  # family -> raw spec (validated lazily for robot families)
+    where: str = "pipeline"  # how error messages name this block (e.g. "exp.yaml:variants[1]")
 
     def config(self, family: str) -> StrategyConfig:
-        return FAMILIES[family].config(self.strategies[family], where=f"pipeline.{family}")
+        return FAMILIES[family].config(self.strategies[family], where=f"{self.where}.{family}")
+
+    def build(self, family: str):
+        cfg = self.config(family)
+        return FAMILIES[family].get(cfg.name)(cfg)
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"cloud": self.cloud.model_dump(), "search": self.search.model_dump()}
@@ -100,7 +105,7 @@ def resolve_pipeline(raw: Mapping[str, Any] | None = None, where: str = "pipelin
             if "name" not in spec:
                 spec = {**DEFAULTS[fam], **spec}
         strategies[fam] = dict(spec)
-    p = Pipeline(cloud, search, strategies)
+    p = Pipeline(cloud, search, strategies, where)
     for fam in ("approach", "slicer", "sampler", "pairing", "metric") + (("ik", "planner") if validate_robot else ()):
         p.config(fam)
     return p
@@ -197,7 +202,7 @@ def run_query(
                 "use --stages contacts"
             ) from None
 
-        robot = RobotStages.create(obj, pipeline, description, stages)
+        robot = RobotStages.create(obj, pipeline, description, stages, seed)
 
     ss = np.random.SeedSequence(seed)
     rng_cloud, rng_sampler = (np.random.default_rng(s) for s in ss.spawn(2))
@@ -216,11 +221,11 @@ def run_query(
     prog.passed("cloud")
 
     ctx = SearchContext.from_description(description)
-    approach = APPROACH.build(pipeline.strategies["approach"], "pipeline.approach")
-    slicer = SLICER.build(pipeline.strategies["slicer"], "pipeline.slicer")
-    sampler = SAMPLER.build(pipeline.strategies["sampler"], "pipeline.sampler")
-    pairing = PAIRING.build(pipeline.strategies["pairing"], "pipeline.pairing")
-    metric = METRIC.build(pipeline.strategies["metric"], "pipeline.metric")
+    approach = pipeline.build("approach")
+    slicer = pipeline.build("slicer")
+    sampler = pipeline.build("sampler")
+    pairing = pipeline.build("pairing")
+    metric = pipeline.build("metric")
 
     t = time.perf_counter()
     ap = approach.compute(cloud, ctx)

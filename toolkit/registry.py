@@ -31,7 +31,7 @@ T = TypeVar("T")
 class StrategyConfig(BaseModel):
     """Base of every strategy's parameters: immutable, unknown keys rejected."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
     name: str
 
 
@@ -74,13 +74,13 @@ class Registry:
         _load_plugins()
         return sorted(self._classes)
 
-    def get(self, name: str) -> type:
+    def get(self, name: str, where: str | None = None) -> type:
         _load_plugins()
         try:
             return self._classes[name]
         except KeyError:
             raise ConfigError(
-                f"{self.family}: unknown strategy {name!r}; known: {', '.join(self.names())}"
+                f"{where or self.family}: unknown strategy {name!r}; known: {', '.join(self.names())}"
             ) from None
 
     def config(self, spec: Mapping[str, Any] | StrategyConfig | str, where: str | None = None) -> StrategyConfig:
@@ -94,7 +94,7 @@ class Registry:
             raise ConfigError(f"{where}: expected a mapping with a 'name' key, got {type(spec).__name__}")
         if "name" not in spec:
             raise ConfigError(f"{where}.name: missing; known: {', '.join(self.names())}")
-        cls = self.get(str(spec["name"])) if isinstance(spec["name"], str) else None
+        cls = self.get(spec["name"], where) if isinstance(spec["name"], str) else None
         if cls is None:
             raise ConfigError(f"{where}.name: expected a string, got {spec['name']!r}")
         try:

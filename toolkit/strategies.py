@@ -1,3 +1,4 @@
 """Imports every built-in strategy module so their decorators register them."""
 
 from .contacts import approach, metric, pairing, sampling, slicing  # noqa: F401
+from .robot import ik  # noqa: F401

@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from pydantic import Field
 
 from ..registry import APPROACH, StrategyConfig
 from .types import Approach, Cloud, SearchContext
@@ -68,24 +69,27 @@ class LongestAxis(_Base):
 class BBoxClosestToV(_Base):
     """Axes of the minimum-volume oriented bounding box (open3d), smallest angle to v first.
 
-    More stable than PCA on boxy objects, where two inertia axes nearly tie."""
+    More stable than PCA on boxy objects, where two inertia axes nearly tie.  open3d's exact
+    box costs O(n^2) (10 s for 4000 points), so it is fitted to an evenly strided subsample
+    of ``max_points`` points (by index, so the answer rotates with the cloud)."""
 
     class Config(StrategyConfig):
         name: Literal["bbox_closest_to_v"] = "bbox_closest_to_v"
+        max_points: int = Field(500, ge=10, le=20000, description="points the box is fitted to")
 
     def compute(self, cloud: Cloud, ctx: SearchContext) -> Approach:
         from ..cloud import open3d
 
         o3d = open3d()
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.points))
+        stride = max(1, int(np.ceil(len(cloud) / self.config.max_points)))
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.points[::stride]))
         try:
             obb = pc.get_minimal_oriented_bounding_box(robust=True)
             axes = np.asarray(obb.R).T.copy()
         except RuntimeError:
             _, axes, _ = principal_axes(cloud.points)
         o = cloud.points.mean(axis=0)
-        std = (cloud.points - o) @ axes.T
-        std = std.std(axis=0)
+        std = ((cloud.points - o) @ axes.T).std(axis=0)
         order = np.argsort(-np.abs(axes @ ctx.v), kind="stable")
         return Approach(_orient(axes[order], ctx.v), o, std[order])
 

@@ -26,7 +26,7 @@ from scipy.spatial import ConvexHull, QhullError
 from ..registry import METRIC, StrategyConfig
 from .types import Quality
 
-GATE_RANK_TOL = 1e-9
+GATE_RANK_TOL = 1e-6  # relative sigma_min; the Gram matrix resolves down to ~1e-8 (sqrt eps)
 GATE_RESIDUAL_TOL = 1e-9
 
 
@@ -61,7 +61,10 @@ def strict_force_closure(W: np.ndarray) -> bool:
     zero: with lambda = 1 + x, x >= 0, solve min |W^T x + W^T 1| by NNLS."""
     if W.shape[0] < 7:
         return False
-    if np.linalg.matrix_rank(W, tol=GATE_RANK_TOL * max(1.0, np.abs(W).max())) < 6:
+    # rank 6 <=> sigma_min(W) > tol * max(1, sigma_max(W)); the eigenvalues of the 6x6 Gram
+    # matrix are the squared singular values (cheaper than an SVD of W)
+    ev = np.linalg.eigvalsh(W.T @ W)
+    if ev[0] <= (GATE_RANK_TOL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2:
         return False
     A = W.T
     _, res = nnls(A, -A.sum(axis=1), maxiter=50 * W.shape[0])
@@ -138,6 +141,9 @@ class FerrariCanny:
         With ``screen=True`` a grasp whose upper bound is below the threshold gets its upper
         bound as value without a hull (it is rejected either way; the search uses this)."""
         origin, scale = self.frame(points, object_center, object_radius)
+        nn = np.linalg.norm(normals, axis=1)
+        if not (np.all(np.isfinite(points)) and np.all(np.isfinite(normals)) and np.all(nn > 1e-12)):
+            return self._quality(0.0, False, origin, scale)  # a contact without a normal cannot push
         W = self.wrenches(points, normals, origin, scale)
         if not strict_force_closure(W):
             return self._quality(0.0, False, origin, scale)

@@ -11,9 +11,9 @@ from ..registry import PAIRING, StrategyConfig
 
 @PAIRING.register("level_by_level")
 class LevelByLevel:
-    """The paper's Fig. 5: both hands at the same slice level first, outward-in
-    (0,0), then the neighbouring levels (0,1), (1,0), (1,1), (0,2) ... so that the
-    grasping points stay as level as possible; at most ``max_level_gap`` apart."""
+    """The paper's Fig. 5: slice levels paired outward-in, both hands at the same level first:
+    (0,0), (1,1), (0,1), (1,0), (2,2), (1,2), (2,1), (0,2), (2,0) ... (by deepest level, then
+    level gap), so the grasping points stay as level as possible; at most ``max_level_gap`` apart."""
 
     class Config(StrategyConfig):
         name: Literal["level_by_level"] = "level_by_level"

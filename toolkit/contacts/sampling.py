@@ -70,9 +70,13 @@ class _TripletSampler:
         return f"{type(self).__name__}({self.config!r})"
 
     # the per-slice point pools; the cross-slice sampler overrides the finger pool
+    def thumb_direction(self, r_dir: np.ndarray) -> np.ndarray:
+        """The direction thumb normals point against: -r_dir with thumb_normals 'toward'."""
+        return r_dir if self.config.thumb_normals == "away" else -r_dir
+
     def pools(self, cloud: Cloud, slices: SliceSet, level: int, r_dir: np.ndarray):
         ix = slices.slices[level].indices
-        return split_thumb_fingers(cloud, ix, r_dir, self.config.normal_margin)
+        return split_thumb_fingers(cloud, ix, self.thumb_direction(r_dir), self.config.normal_margin)
 
     def draw(self, cloud, st, sf, ctx, rng, n_wanted: int, max_draws: int):
         """Draw distinct (thumb, f, f') combinations at random until ``n_wanted`` pass the checks
@@ -150,6 +154,9 @@ class _Common(StrategyConfig):
         0.2, ge=0.0, lt=1.0, description="|n . r| below this: neither thumb nor finger point (paper: 0)"
     )
     max_draw_factor: int = Field(20, ge=1, description="stop after this many draws per wanted triplet")
+    thumb_normals: Literal["away", "toward"] = Field(
+        "away", description="thumb points: normals away from the robot (paper) or towards it"
+    )
 
 
 @SAMPLER.register("random")
@@ -197,6 +204,7 @@ class CrossSliceSampler(_TripletSampler):
 
     def pools(self, cloud, slices, level, r_dir):
         m = self.config.normal_margin
+        r_dir = self.thumb_direction(r_dir)
         st, _ = split_thumb_fingers(cloud, slices.slices[level].indices, r_dir, m)
         k = self.config.neighbours
         lv = range(max(0, level - k), min(len(slices.slices), level + k + 1))

@@ -45,6 +45,8 @@ class PlanarSlicer:
 
     def compute(self, cloud: Cloud, axis: np.ndarray, origin: np.ndarray, ctx: SearchContext) -> dict[str, SliceSet]:
         c = self.config
+        if len(cloud) == 0:
+            return {side: SliceSet(side, axis, ()) for side in ("right", "left")}
         s = (cloud.points - origin) @ axis
         order = np.argsort(s, kind="stable")
         s_sorted = s[order]
@@ -52,7 +54,7 @@ class PlanarSlicer:
         out = {}
         for side, extreme, sign in (("right", s_sorted[-1], -1.0), ("left", s_sorted[0], 1.0)):
             centres = extreme + sign * k * c.step_m
-            keep = centres * np.sign(extreme) > 0  # stay on this side of O
+            keep = centres * np.sign(extreme) - c.thickness_m / 2 > 0  # the whole slab on this side of O
             offsets = (k * c.step_m)[keep]
             idx = _slab_indices(order, s_sorted, centres[keep], c.thickness_m / 2)
             slices = tuple(Slice(int(i), float(off), ix.astype(np.int64)) for i, (off, ix) in enumerate(zip(offsets, idx)))

@@ -111,3 +111,87 @@ def load_description(path: Path | str = DESCRIPTION_FILE) -> RobotDescription:
 @lru_cache(maxsize=4)
 def default_description() -> RobotDescription:
     return load_description(DESCRIPTION_FILE)
+
+
+# ---------------------------------------------------------------------------------------------
+# Optional blocks used by the robot model and the simulator (home:, fingertips:, support:)
+def _read(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: robot description not found") from None
+    except yaml.YAMLError as e:
+        raise InputError(f"{path}: not valid YAML ({e})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def load_home(path: Path | str = DESCRIPTION_FILE) -> dict[str, dict[str, list[float]]] | None:
+    """The ``home:`` block: ``{side: {"arm": 6 values, "thumb"/"index"/"middle"/"ring": 4 values}}``
+    (radians), or None when the file has none."""
+    path = Path(path)
+    h = _read(path).get("home")
+    if h is None:
+        return None
+    out: dict[str, dict[str, list[float]]] = {}
+    try:
+        for side in SIDES:
+            out[side] = {}
+            for group, values in h[side].items():
+                a = np.asarray(values, dtype=float)
+                if a.ndim != 1 or not np.all(np.isfinite(a)):
+                    raise InputError(f"{path}: home.{side}.{group}: expected a list of finite numbers")
+                out[side][str(group)] = a.tolist()
+    except (KeyError, TypeError, AttributeError, ValueError) as e:
+        raise InputError(f"{path}: home: missing or malformed key {e}") from None
+    return out
+
+
+@dataclass(frozen=True)
+class FingertipSpec:
+    """The ``fingertips:`` block: the spherical pad of the Allegro tips and where the contact
+    frames sit on it (tip-link frame, metres)."""
+
+    pad_radius_m: float
+    contact_offset_m: np.ndarray  # (3,) contact point in the tip link frame
+    contact_normal: np.ndarray  # (3,) outward pad normal there (contact frame +z), tip link frame
+
+
+def load_fingertips(path: Path | str = DESCRIPTION_FILE) -> FingertipSpec:
+    path = Path(path)
+    try:
+        f = _read(path)["fingertips"]
+        return FingertipSpec(
+            float(f["pad_radius_m"]),
+            _vec(f, "contact_offset_m", f"{path}:fingertips"),
+            _vec(f, "contact_normal", f"{path}:fingertips"),
+        )
+    except (KeyError, TypeError) as e:
+        raise InputError(f"{path}: fingertips: missing or malformed key {e}") from None
+
+
+@dataclass(frozen=True)
+class SupportSpec:
+    """The ``support:`` block: a table-top box under the object (world frame, metres).
+
+    ``size_m``: (3,) box extents; ``xy_m``: (2,) centre of the top face; ``gap_m``: the top face is
+    this far below the object's lowest point; ``top_z_m``: top face height when there is no object.
+    """
+
+    size_m: np.ndarray
+    xy_m: np.ndarray
+    gap_m: float
+    top_z_m: float
+
+
+def load_support(path: Path | str = DESCRIPTION_FILE) -> SupportSpec:
+    path = Path(path)
+    try:
+        s = _read(path)["support"]
+        size = _vec(s, "size_m", f"{path}:support")
+        if np.any(size <= 0):
+            raise InputError(f"{path}: support.size_m: expected positive extents, got {s['size_m']!r}")
+        return SupportSpec(size, _vec(s, "xy_m", f"{path}:support", n=2), float(s["gap_m"]), float(s["top_z_m"]))
+    except (KeyError, TypeError) as e:
+        raise InputError(f"{path}: support: missing or malformed key {e}") from None

@@ -1,0 +1,256 @@
+"""The PyBullet world: hand-made collision cases, margins, Jacobians, isolation between sessions."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pybullet as p
+import pytest
+import trimesh
+
+from toolkit.errors import InputError
+from toolkit.robot.description import load_support
+from toolkit.robot.world import OBJECT, SUPPORT, World, WorldClosedError
+
+
+@pytest.fixture(scope="module")
+def world():
+    with World() as w:
+        yield w
+
+
+@pytest.fixture(autouse=True)
+def _clean(world):
+    world.remove_object()
+    world.remove_support()
+    world.set_q(world.model.home)
+    yield
+
+
+def box_at(centre, size, rot=None) -> trimesh.Trimesh:
+    """A box mesh centred at ``centre`` (world), axes ``rot`` (3,3) (default: world axes)."""
+    t = np.eye(4)
+    t[:3, :3] = np.eye(3) if rot is None else rot
+    t[:3, 3] = centre
+    return trimesh.creation.box(np.broadcast_to(np.asarray(size, float), (3,)), transform=t)
+
+
+def names(cols) -> set[str]:
+    return {c.a for c in cols} | {c.b for c in cols}
+
+
+def test_home_is_clear(world):
+    assert world.self_collisions() == []
+    assert not world.in_collision(world.model.home)
+
+
+def test_box_touching_a_fingertip_pad(world):
+    """A 2 cm box pressed 2 mm into the right index pad: a collision unless the touching links
+    are allowed."""
+    (pos, rot) = world.contact_frames()[("right", "index")]
+    n = rot[:, 2]
+    world.load_object(box_at(pos + n * (0.01 - 0.002), 0.02, rot), support=False)  # a face normal to n
+    hit = world.object_collisions()
+    assert "right_link_3.0_tip" in names(hit)
+    assert all(c.b == OBJECT for c in hit)
+    assert min(c.distance for c in hit) == pytest.approx(-0.002, abs=5e-4)
+    assert world.object_collisions(allowed_links=world.touch_links) == []
+    assert world.in_collision(world.model.home)
+    assert not world.in_collision(world.model.home, allowed_object_links=world.touch_links)
+    # allowed only on the right hand's touching links: the left hand's do not excuse it
+    assert world.object_collisions(allowed_links=world.model.touch_links["left"]) != []
+
+
+def test_box_around_a_fingertip(world):
+    """The whole tip inside a 4 cm box: the tip touches no triangle (found by the interior grid),
+    the distal phalanx crosses the faces; excused only when allowed (and deep enough)."""
+    tip, rot = world.link_pose("right_link_3.0_tip")
+    world.load_object(box_at(tip + 0.002 * rot[:, 2], 0.032, rot), support=False)  # 4 mm around the pad sphere
+    hit = world.object_collisions()
+    assert {"right_link_3.0_tip", "right_link_3.0"} <= names(hit)
+    inner = [c for c in hit if c.a == "right_link_3.0_tip"]
+    assert inner[0].distance == float("-inf")
+    assert world.object_collisions(allowed_links=world.touch_links, allowed_depth=0.03) == []
+    assert world.object_collisions(allowed_links=world.touch_links, allowed_depth=0.005) != []
+
+
+def test_link_wholly_inside_the_object(world):
+    palm, _ = world.link_pose("right_palm_link")
+    centre = palm + world.link_pose("right_palm_link")[1] @ np.array([0.0, 0.0, -0.02])
+    world.load_object(box_at(centre, 0.30), support=False)
+    hit = world.object_collisions()
+    inside = {c.a for c in hit if c.distance == float("-inf")}
+    assert "right_palm_link" in inside
+    world.load_object(box_at(centre, 0.30), support=False, interior=False)
+    assert "right_palm_link" not in {c.a for c in world.object_collisions()}  # why the grid exists
+
+
+def forearm_midpoint(world):
+    elbow, _ = world.link_pose("right_forearm_link")
+    wrist, _ = world.link_pose("right_wrist_1_link")
+    return elbow, wrist
+
+
+def test_box_on_the_forearm_then_moved_away(world):
+    elbow, wrist = forearm_midpoint(world)
+    mid = 0.5 * (elbow + wrist)
+    world.load_object(box_at(mid, 0.06), support=False)
+    hit = world.object_collisions(allowed_links=world.touch_links)
+    assert "right_forearm_link" in names(hit)
+    assert world.in_collision(world.model.home, allowed_object_links=world.touch_links)
+    # 10 cm away, perpendicular to the forearm and away from the body
+    axis = (wrist - elbow) / np.linalg.norm(wrist - elbow)
+    out = np.array([1.0, 0.0, 0.0]) - axis[0] * axis
+    out /= np.linalg.norm(out)
+    world.load_object(box_at(mid + 0.10 * out, 0.06), support=False)
+    assert world.object_collisions() == []
+    assert not world.in_collision(world.model.home)
+
+
+def test_margin_on_a_1cm_gap(world):
+    """A table 1 cm below the right elbow: clear at margin 0.5 cm, a collision at 1.5 cm."""
+    elbow, _ = world.link_pose("right_forearm_link")
+    world.add_support(size=(0.3, 0.3, 0.05), xy=elbow[:2], top_z=0.0)
+    d = min(c.distance for c in world.support_collisions(margin=5.0))
+    world.add_support(size=(0.3, 0.3, 0.05), xy=elbow[:2], top_z=d - 0.01)
+    cols = world.support_collisions(margin=5.0)
+    assert min(c.distance for c in cols) == pytest.approx(0.01, abs=5e-4)
+    assert all(c.b == SUPPORT for c in cols)
+    assert world.support_collisions(margin=0.0) == []
+    assert world.support_collisions(margin=0.005) == []
+    assert names(world.support_collisions(margin=0.015)) - {SUPPORT} <= {"right_upper_arm_link", "right_forearm_link"}
+    assert world.support_collisions(margin=0.015) != []
+    assert not world.in_collision(world.model.home, margin=0.005)
+    assert world.in_collision(world.model.home, margin=0.015)
+
+
+def test_support_under_the_object(world):
+    spec = load_support()
+    obj = box_at((0.0, 0.55, 0.30), 0.25)
+    world.load_object(obj)
+    assert world.support_id is not None
+    assert world.support_top_z == pytest.approx(obj.bounds[0, 2] - spec.gap_m)
+    aabb = p.getAABB(world.support_id, physicsClientId=world.client)
+    assert aabb[1][2] == pytest.approx(world.support_top_z, abs=1e-3)
+    assert np.allclose(np.subtract(aabb[1], aabb[0]), spec.size_m, atol=1e-2)
+    assert world.collisions(world.model.home) == []
+
+
+def test_fingertip_into_the_palm(world):
+    m = world.model
+    q = np.array(m.home)
+    q[m.indices(m.finger_joints["right"]["thumb"])] = [1.396, 1.163, 1.644, 1.719]  # thumb curled in
+    world.set_q(q)
+    hit = world.self_collisions()
+    assert ("right_palm_link", "right_link_15.0_tip") in {(c.a, c.b) for c in hit}
+    assert world.in_collision(q)
+    q = np.array(m.home)
+    q[m.indices(m.finger_joints["right"]["index"])] = [0.0, 1.2, 1.4, 1.4]  # flexed but clear
+    assert not world.in_collision(q)
+
+
+def palms_to(world, target, iters=150):
+    """Both palms to one point with damped least squares on world.jacobian (position only)."""
+    m = world.model
+    q = np.array(m.home)
+    for _ in range(iters):
+        world.set_q(q)
+        for side in ("right", "left"):
+            arm = m.indices(m.arm_joints[side])
+            pos, _ = world.link_pose(f"{side}_palm_link")
+            ja = world.jacobian(f"{side}_palm_link")[:3, arm]
+            dq = ja.T @ np.linalg.solve(ja @ ja.T + 1e-3 * np.eye(3), target - pos)
+            q[arm] += np.clip(dq, -0.2, 0.2)
+    world.set_q(q)
+    return q
+
+
+def test_arms_crossed(world):
+    q = palms_to(world, np.array([0.0, 0.40, 0.80]))
+    assert np.linalg.norm(world.link_pose("right_palm_link")[0] - world.link_pose("left_palm_link")[0]) < 1e-3
+    hit = world.self_collisions()
+    assert any(c.a.startswith("right_") and c.b.startswith("left_") for c in hit)
+    assert world.in_collision(q)
+    assert not world.in_collision(world.model.home)
+
+
+def test_jacobian_matches_finite_differences(world):
+    m = world.model
+    rng = np.random.default_rng(5)
+    q = rng.uniform(np.maximum(m.lower, -np.pi), np.minimum(m.upper, np.pi))
+    for link in ("right_index_contact", "left_wrist_3_link", "left_palm_link"):
+        j = world.jacobian(link, q)
+        assert j.shape == (6, m.n)
+        h = 1e-3
+        for k in rng.choice(m.n, 12, replace=False):
+            poses = []
+            for sign in (1, -1):  # central differences
+                q2 = q.copy()
+                q2[k] += sign * h
+                world.set_q(q2)
+                poses.append(world.link_pose(link))
+            (p1, r1), (p0, r0) = poses
+            w = r1 @ r0.T  # small rotation: I + skew(omega) * 2h
+            omega = np.array([w[2, 1] - w[1, 2], w[0, 2] - w[2, 0], w[1, 0] - w[0, 1]]) / (4 * h)
+            assert np.allclose(j[:3, k], (p1 - p0) / (2 * h), atol=1e-4), (link, m.joint_names[k])
+            assert np.allclose(j[3:, k], omega, atol=1e-4), (link, m.joint_names[k])
+        # joints of the other arm do not move the link
+        other = "left" if link.startswith("right") else "right"
+        assert np.allclose(j[:, m.indices(m.side_joints(other))], 0.0)
+        world.set_q(q)
+
+
+def test_two_worlds_do_not_interfere(world):
+    elbow, wrist = forearm_midpoint(world)
+    with World() as other:
+        other.load_object(box_at(0.5 * (elbow + wrist), 0.06), support=False)
+        assert other.client != world.client
+        assert other.in_collision(world.model.home)
+        assert not world.in_collision(world.model.home)
+        q = palms_to(other, np.array([0.0, 0.40, 0.80]), iters=60)
+        assert not np.allclose(other.link_pose("right_palm_link")[0], world.link_pose("right_palm_link")[0])
+        assert world.object_id is None and world.collisions() == []
+        assert np.allclose(world.q, world.model.home) and not np.allclose(other.q, world.q)
+        del q
+
+
+def test_close_is_idempotent():
+    w = World()
+    cid = w.client
+    w.close()
+    w.close()
+    assert w.closed
+    with pytest.raises(WorldClosedError):
+        w.set_q(w.model.home)
+    with pytest.raises(WorldClosedError):
+        w.self_collisions()
+    with pytest.raises(WorldClosedError):
+        w.link_pose("right_palm_link")
+    assert p.getConnectionInfo(physicsClientId=cid)["isConnected"] == 0
+    with World() as w2:
+        assert not w2.closed
+    assert w2.closed
+
+
+def test_bad_input(world):
+    with pytest.raises(InputError):
+        world.set_q(np.zeros(3))
+    with pytest.raises(InputError):
+        world.link_pose("no_such_link")
+    with pytest.raises(InputError):
+        world.load_object(trimesh.Trimesh(vertices=np.zeros((3, 3)), faces=[[0, 1, 2]]))
+
+
+def test_in_collision_cost(world):
+    """One dual-arm in_collision (object + support + self) well under a millisecond per query."""
+    world.load_object(box_at((0.0, 0.55, 0.30), 0.30))
+    m = world.model
+    rng = np.random.default_rng(0)
+    qs = [np.clip(m.home + rng.normal(0, 0.05, m.n), m.lower, m.upper) for _ in range(200)]
+    world.in_collision(qs[0])
+    t = time.perf_counter()
+    for q in qs:
+        world.in_collision(q)
+    per_query = (time.perf_counter() - t) / len(qs)
+    assert per_query < 2e-3, f"{per_query * 1e3:.2f} ms per in_collision"

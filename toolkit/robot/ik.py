@@ -1,0 +1,471 @@
+"""Whole-system IK solvers: put each fingertip contact link on its contact, pad facing in.
+
+Each solver works per side (the arms share no joint) on a :class:`SideProblem`
+(18 DOF: arm 6 + thumb, index, middle) and yields candidate configurations that meet
+the tolerance by its own kinematics; the IK stage verifies every candidate with
+PyBullet's forward kinematics and collision queries and asks for the next one when it
+fails (restarts).  Registered strategies:
+
+* ``transpose`` — Jacobian transpose (the paper's method), Buss's step length.
+* ``dls`` — damped least squares with joint-limit clamping and random restarts.
+* ``pybullet`` — PyBullet's ``calculateInverseKinematics2`` on the six contact links.
+* ``analytic`` — palm pose fitted to the contacts (Kabsch on a hand pre-shape), the
+  eight analytic UR5 solutions for it (``ur-analytic-ik``), then Levenberg-Marquardt
+  on all 18 joints from each: few iterations from a near start.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from ..errors import ConfigError
+from ..registry import IK, StrategyConfig
+from .description import FINGERS
+from .kinematics import Kinematics, SideTargets
+
+
+class IKConfig(StrategyConfig):
+    tolerance_m: float = Field(0.002, gt=0, le=0.005, description="solve each fingertip to within this distance")
+    max_pad_angle_deg: float = Field(50.0, gt=0, le=90, description="pad normal vs inward surface normal")
+    orientation_weight_m: float = Field(0.02, ge=0, description="metres of residual per radian of pad misalignment")
+    max_restarts: int = Field(30, ge=1, description="starts per side")
+    time_budget_s: float = Field(2.0, gt=0, description="per side and query")
+
+
+@dataclass
+class SideProblem:
+    kin: Kinematics
+    targets: SideTargets
+    q_base: np.ndarray  # full configuration the side's joints are written into (ring tucked)
+    w_ori: float
+    iterations: int = 0
+    best_x: np.ndarray | None = None  # lowest worst-fingertip error seen (for failure reports)
+    best_err: float = np.inf
+
+    def __post_init__(self):
+        self.side = self.targets.side
+        self.dofs = self.kin.side_dofs[self.side]
+        self.fids = [self.kin.frames[(self.side, f)] for f in FINGERS]
+        self.inward = -self.targets.normals / np.linalg.norm(self.targets.normals, axis=1, keepdims=True)
+        self.lo = self.kin.lower[self.dofs]
+        self.hi = self.kin.upper[self.dofs]
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        q = self.q_base.copy()
+        q[self.dofs] = x
+        return q
+
+    def residual(self, x: np.ndarray, jac: bool = True):
+        """r (18,) = [p_i - t_i (9); w (z_i x d_i) (9)] and J (18, 18) over the side's joints."""
+        q = self.full(x)
+        kin = self.kin
+        kin.update(q, jacobians=jac)
+        self.iterations += 1
+        oMf = kin.data.oMf
+        P = np.array([oMf[f].translation for f in self.fids])
+        Z = np.array([oMf[f].rotation[:, 2] for f in self.fids])
+        D = self.inward
+        r = np.concatenate([(P - self.targets.points).ravel(), self.w_ori * _cross(Z, D).ravel()])
+        if not jac:
+            return r, None
+        J = np.empty((18, len(self.dofs)))
+        for k, fid in enumerate(self.fids):
+            Jf = kin.frame_jacobian(fid)[:, self.dofs]
+            J[3 * k : 3 * k + 3] = Jf[:3]
+            # d/dt (z x d) = (w x z) x d = [d]x [z]x w
+            J[9 + 3 * k : 12 + 3 * k] = self.w_ori * (_skew(D[k]) @ _skew(Z[k]) @ Jf[3:])
+        return r, J
+
+    def errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(position error per finger (3,) m, pad angle per finger (3,) degrees)."""
+        q = self.full(x)
+        self.kin.update(q)
+        pe, ang = np.empty(3), np.empty(3)
+        for k, fid in enumerate(self.fids):
+            p, R = self.kin.frame_pose(fid)
+            pe[k] = np.linalg.norm(p - self.targets.points[k])
+            ang[k] = np.degrees(np.arccos(np.clip(R[:, 2] @ self.inward[k], -1, 1)))
+        return pe, ang
+
+    def note(self, x: np.ndarray) -> None:
+        e = float(self.errors(x)[0].max())
+        if e < self.best_err:
+            self.best_err, self.best_x = e, x.copy()
+
+    def ok(self, x: np.ndarray, cfg: IKConfig) -> bool:
+        pe, ang = self.errors(x)
+        return bool(pe.max() <= cfg.tolerance_m and ang.max() <= cfg.max_pad_angle_deg)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (k,3) arrays (np.cross is slow on tiny arrays)."""
+    return np.stack(
+        [a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]],
+        axis=1,
+    )
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+class _Solver:
+    def __init__(self, config):
+        self.config = config
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config!r})"
+
+    def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator) -> Iterator[np.ndarray]:
+        """Home first, then random perturbations of it (arm) and random finger joints."""
+        yield x_home.copy()
+        span = pb.hi - pb.lo
+        while True:
+            x = x_home.copy()
+            x[:6] += rng.normal(scale=0.6, size=6)
+            x[6:] = pb.lo[6:] + rng.uniform(0.1, 0.6, size=len(x) - 6) * span[6:]
+            yield np.clip(x, pb.lo, pb.hi)
+
+    def solve(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
+        """Candidates meeting the tolerance by the solver's kinematics, one per successful start.
+        ``world`` (the robot stages) is there for solvers that need the simulator."""
+        deadline = time.perf_counter() + self.config.time_budget_s
+        for k, x0 in enumerate(self.starts(pb, x_home, rng)):
+            if k >= self.config.max_restarts or time.perf_counter() > deadline:
+                return
+            x = self.descend(pb, x0, deadline)
+            if x is None:
+                continue
+            pb.note(x)
+            if pb.ok(x, self.config):
+                yield x
+
+    def descend(self, pb: SideProblem, x0: np.ndarray, deadline: float) -> np.ndarray | None:
+        raise NotImplementedError
+
+
+@IK.register("transpose")
+class JacobianTranspose(_Solver):
+    """The paper's Jacobian transpose: dq = alpha J^T e, alpha = <e, JJ^T e> / |JJ^T e|^2 (Buss)."""
+
+    class Config(IKConfig):
+        name: Literal["transpose"] = "transpose"
+        max_iterations: int = Field(3000, ge=1)
+        max_restarts: int = Field(5, ge=1, description="starts per side")
+        time_budget_s: float = Field(5.0, gt=0, description="per side and query")
+
+    def descend(self, pb, x0, deadline):
+        x = x0.copy()
+        tol = 0.5 * self.config.tolerance_m
+        for it in range(self.config.max_iterations):
+            r, J = pb.residual(x)
+            if np.abs(r[:9]).max() < tol / np.sqrt(3) and it % 10 == 0 and pb.ok(x, self.config):
+                return x
+            g = J.T @ r
+            Jg = J @ g
+            den = Jg @ Jg
+            if den < 1e-16:
+                break
+            alpha = (r @ Jg) / den
+            step = alpha * g
+            n = np.abs(step).max()
+            if n > 0.2:
+                step *= 0.2 / n
+            x = np.clip(x - step, pb.lo, pb.hi)
+            if it % 50 == 0 and time.perf_counter() > deadline:
+                break
+        return x
+
+
+def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm: bool):
+    """Damped least squares (fixed damping) or Levenberg-Marquardt (adaptive damping)."""
+    x = x0.copy()
+    lam = lam0
+    r, J = pb.residual(x)
+    cost = r @ r
+    for it in range(iters):
+        if np.abs(r[:9]).max() < 0.5 * cfg.tolerance_m / np.sqrt(3):
+            if pb.ok(x, cfg):
+                return x
+        A = J @ J.T
+        A[np.diag_indices_from(A)] += lam**2
+        step = J.T @ np.linalg.solve(A, r)
+        n = np.abs(step).max()
+        if n > 0.4:
+            step *= 0.4 / n
+        xn = np.clip(x - step, pb.lo, pb.hi)
+        rn, Jn = pb.residual(xn)
+        cn = rn @ rn
+        if not lm or cn < cost:
+            x, r, J, cost = xn, rn, Jn, cn
+            if lm:
+                lam = max(lam * 0.5, 1e-4)
+        else:
+            lam = min(lam * 4.0, 10.0)
+        if it % 20 == 0 and time.perf_counter() > deadline:
+            break
+    return x
+
+
+class _NumericStarts(_Solver):
+    """Starts for the numerical solvers: for each pre-shape, the arm is first moved by damped
+    least squares (arm joints only, 6-D pose task) to the fitted palm pose; then random
+    restarts around home."""
+
+    def starts(self, pb, x_home, rng):
+        for fingers, goal in palm_goals(pb):
+            x = x_home.copy()
+            x[6:] = fingers
+            yield _arm_to_pose(pb, x, goal, self.config.damping)
+        yield from super().starts(pb, x_home, rng)
+
+
+def _arm_to_pose(pb: SideProblem, x: np.ndarray, goal: np.ndarray, lam: float, iters: int = 60) -> np.ndarray:
+    kin = pb.kin
+    fid = kin.wrist_frames[pb.side]
+    arm = kin.arm_dofs[pb.side]
+    x = x.copy()
+    for _ in range(iters):
+        kin.update(pb.full(x), jacobians=True)
+        pb.iterations += 1
+        p, R = kin.frame_pose(fid)
+        e_p = p - goal[:3, 3]
+        Re = R @ goal[:3, :3].T  # rotation from goal to current
+        e_o = 0.5 * np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
+        e = np.concatenate([e_p, e_o])
+        if np.abs(e_p).max() < 1e-3 and np.abs(e_o).max() < 1e-2:
+            break
+        J = kin.frame_jacobian(fid)[:, arm]
+        A = J @ J.T
+        A[np.diag_indices_from(A)] += lam**2
+        step = J.T @ np.linalg.solve(A, e)
+        n = np.abs(step).max()
+        if n > 0.4:
+            step *= 0.4 / n
+        x[:6] = np.clip(x[:6] - step, pb.lo[:6], pb.hi[:6])
+    return x
+
+
+@IK.register("dls")
+class DampedLeastSquares(_NumericStarts):
+    """Damped least squares dq = J^T (J J^T + lambda^2 I)^-1 e, joints clamped to their limits;
+    starts from the palm pose fitted to the contacts (reached numerically), then random restarts."""
+
+    class Config(IKConfig):
+        name: Literal["dls"] = "dls"
+        damping: float = Field(0.05, gt=0)
+        max_iterations: int = Field(150, ge=1)
+
+    def descend(self, pb, x0, deadline):
+        return _dls_descend(pb, x0, deadline, self.config.max_iterations, self.config.damping, self.config, lm=False)
+
+
+@IK.register("lm")
+class LevenbergMarquardt(_NumericStarts):
+    """Levenberg-Marquardt (adaptive damping, a step is kept only if it lowers the residual),
+    joints clamped; the same starts as dls."""
+
+    class Config(IKConfig):
+        name: Literal["lm"] = "lm"
+        damping: float = Field(0.05, gt=0, description="initial damping")
+        max_iterations: int = Field(100, ge=1)
+
+    def descend(self, pb, x0, deadline):
+        return _dls_descend(pb, x0, deadline, self.config.max_iterations, self.config.damping, self.config, lm=True)
+
+
+# Hand pre-shapes for the palm fit: (thumb j12..15, index j0..3, middle j4..7), radians
+PRESHAPES = (
+    ((1.10, 0.30, 0.40, 0.50), (0.00, 0.50, 0.60, 0.50), (0.00, 0.50, 0.60, 0.50)),
+    ((1.30, 0.20, 0.30, 0.40), (0.10, 0.30, 0.40, 0.40), (-0.10, 0.30, 0.40, 0.40)),
+    ((0.90, 0.50, 0.60, 0.70), (0.00, 0.80, 0.80, 0.70), (0.00, 0.80, 0.80, 0.70)),
+    ((1.20, 0.10, 0.20, 0.30), (0.15, 0.15, 0.25, 0.25), (-0.15, 0.15, 0.25, 0.25)),
+)
+PAD_LEVER_M = 0.03  # pad normals enter the palm fit as points this far along them
+
+
+def kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R, t minimising sum |R a_i + t - b_i|^2 (proper rotation)."""
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    H = (a - ca).T @ (b - cb)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, cb - R @ ca
+
+
+@IK.register("analytic")
+class AnalyticPalmLM(_Solver):
+    """Palm pose fitted to the three contacts (Kabsch on a hand pre-shape, pads included),
+    the 8 analytic UR5 solutions for that palm pose (ur-analytic-ik), then Levenberg-Marquardt
+    on all 18 joints from each, nearest to home first."""
+
+    class Config(IKConfig):
+        name: Literal["analytic"] = "analytic"
+        damping: float = Field(0.02, gt=0, description="initial LM damping")
+        max_iterations: int = Field(40, ge=1, description="LM iterations per start")
+
+    def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator) -> Iterator[np.ndarray]:
+        import ur_analytic_ik
+
+        X, Y = _ur_frames(pb.kin, pb.side)
+        Xi, Yi = np.linalg.inv(X), np.linalg.inv(Y)
+        for fingers, T_w3_goal in palm_goals(pb):
+            cands = []
+            for qa in ur_analytic_ik.ur5.inverse_kinematics(Xi @ T_w3_goal @ Yi):
+                qa = _wrap_into(qa, pb.lo[:6], pb.hi[:6], x_home[:6])
+                if qa is not None:
+                    cands.append(qa)
+            cands.sort(key=lambda qa: float(np.abs(qa - x_home[:6]).sum()))
+            for qa in cands:
+                yield np.concatenate([qa, fingers])
+
+    def descend(self, pb, x0, deadline):
+        return _dls_descend(pb, x0, deadline, self.config.max_iterations, self.config.damping, self.config, lm=True)
+
+
+def palm_goals(pb: SideProblem) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per hand pre-shape: (finger joints (12,), wrist_3 pose (4,4) that puts the pre-shaped
+    fingertips and pads best onto the contacts (Kabsch))."""
+    b = np.vstack([pb.targets.points, pb.targets.points + PAD_LEVER_M * pb.inward])
+    for fingers, a, palm_to_w3 in _preshapes(pb.kin, pb.side):
+        R, t = kabsch(a, b)
+        yield np.clip(fingers, pb.lo[6:], pb.hi[6:]), _pose(t, R) @ palm_to_w3
+
+
+def _pose(p: np.ndarray, R: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, p
+    return T
+
+
+def _wrap_into(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
+    """q + 2 pi k per joint, inside [lo, hi] and nearest ``ref``; None if a joint cannot fit."""
+    out = np.empty_like(q)
+    for i in range(len(q)):
+        cands = [q[i] + 2 * np.pi * k for k in (-2, -1, 0, 1, 2)]
+        cands = [c for c in cands if lo[i] - 1e-9 <= c <= hi[i] + 1e-9]
+        if not cands:
+            return None
+        out[i] = min(cands, key=lambda c: abs(c - ref[i]))
+    return out
+
+
+_UR_FRAMES: dict = {}
+_PRESHAPES: dict = {}
+
+
+def _preshapes(kin: Kinematics, side: str) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per pre-shape: (finger joints (12,), fit points in the palm frame (6, 3), palm -> wrist_3).
+
+    The fit points are the three contact-link origins and the points PAD_LEVER_M along
+    their pad normals; they depend on the finger joints only, so they are computed once."""
+    key = (kin.urdf, side)
+    if key not in _PRESHAPES:
+        out = []
+        q = np.zeros(kin.nq)
+        for shape in PRESHAPES:
+            fingers = np.concatenate(shape)
+            for f, vals in zip(FINGERS, shape):
+                q[kin.finger_dofs[(side, f)]] = vals
+            q = kin.clip(q)
+            kin.update(q)
+            T_palm = _pose(*kin.frame_pose(kin.palm_frames[side]))
+            T_w3 = _pose(*kin.frame_pose(kin.wrist_frames[side]))
+            Ti = np.linalg.inv(T_palm)
+            pts, zs = [], []
+            for f in FINGERS:
+                p, R = kin.frame_pose(kin.frames[(side, f)])
+                pts.append(Ti[:3, :3] @ p + Ti[:3, 3])
+                zs.append(Ti[:3, :3] @ R[:, 2])
+            pts, zs = np.array(pts), np.array(zs)
+            out.append((fingers, np.vstack([pts, pts + PAD_LEVER_M * zs]), Ti @ T_w3))
+        _PRESHAPES[key] = out
+    return _PRESHAPES[key]
+
+
+def _ur_frames(kin: Kinematics, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """X, Y with T_world_wrist3(q) = X @ FK_ur5_dh(q_arm) @ Y (fitted once from the model at q = 0
+    and q = 0.3 per joint; ur-analytic-ik uses the standard DH base and flange frames)."""
+    key = (kin.urdf, side)
+    if key not in _UR_FRAMES:
+        import ur_analytic_ik
+        from scipy.spatial.transform import Rotation
+
+        # ur_description: tool0 = wrist_3_link * (xyz 0 0.0823 0, rpy -pi/2 0 0); DH base = base_link * Rz(pi)
+        Y = np.linalg.inv(_pose(np.array([0.0, 0.0823, 0.0]), Rotation.from_euler("xyz", (-np.pi / 2, 0, 0)).as_matrix()))
+        q = np.zeros(kin.nq)
+        A = kin.pose_of(q, f"{side}_wrist_3_link")
+        B = ur_analytic_ik.ur5.forward_kinematics(*q[kin.arm_dofs[side]])
+        X = A @ np.linalg.inv(Y) @ np.linalg.inv(B)
+        q2 = q.copy()
+        q2[kin.arm_dofs[side]] = 0.3
+        err = np.abs(kin.pose_of(q2, f"{side}_wrist_3_link") - X @ ur_analytic_ik.ur5.forward_kinematics(*q2[kin.arm_dofs[side]]) @ Y).max()
+        if err > 1e-6:
+            raise RuntimeError(f"UR5 frames of {side} arm do not match the analytic model (error {err:.2e})")
+        _UR_FRAMES[key] = (X, Y)
+    return _UR_FRAMES[key]
+
+
+@IK.register("pybullet")
+class PyBulletIK(_NumericStarts):
+    """PyBullet's ``calculateInverseKinematics2`` on the three contact links and, for the pad
+    orientation, the three fingertip sphere centres (targets 1.2 cm outside the contacts along
+    the surface normals); refined by repeated calls from its own answer; every answer is
+    checked by forward kinematics before it counts."""
+
+    class Config(IKConfig):
+        name: Literal["pybullet"] = "pybullet"
+        max_iterations: int = Field(200, ge=1, description="PyBullet iterations per call")
+        refinements: int = Field(10, ge=1, description="calls per start, each from the previous answer")
+        residual_threshold: float = Field(1e-5, gt=0)
+        pad_radius_m: float = Field(0.012, gt=0, description="contact point to fingertip sphere centre")
+        max_restarts: int = Field(10, ge=1, description="starts per side (the same starts as dls)")
+        damping: float = Field(0.05, gt=0, description="damping of the arm move to the fitted palm pose")
+
+    def solve(self, pb, x_home, rng, world=None):
+        if world is None:
+            raise ConfigError("ik: pybullet needs the PyBullet world (run it through the IK stage)")
+        import pybullet as p
+
+        w = world.world
+        k = w._k
+        body = w.robot
+        side = pb.side
+        contact = [w.link_index(world.model.contact_links[side][f]) for f in FINGERS]
+        parent = [p.getJointInfo(body, i, **k)[16] for i in contact]  # the tip link each contact hangs off
+        tgt_c = pb.targets.points
+        tgt_s = tgt_c - self.config.pad_radius_m * pb.inward  # sphere centres, outside the surface
+        links = contact + parent
+        targets = [list(map(float, t)) for t in np.vstack([tgt_c, tgt_s])]
+        lo, hi = world.model.lower, world.model.upper
+        perm = w._dof_perm
+        lo_d, hi_d = np.empty(len(lo)), np.empty(len(hi))
+        lo_d[perm], hi_d[perm] = lo, hi
+        deadline = time.perf_counter() + self.config.time_budget_s
+        for n, x0 in enumerate(self.starts(pb, x_home, rng)):
+            if n >= self.config.max_restarts or time.perf_counter() > deadline:
+                return
+            q_model = world.to_model(pb.full(x0))
+            qd = np.empty(len(q_model))
+            qd[perm] = q_model
+            for _ in range(self.config.refinements):
+                w.set_q(world.to_model(world.to_kin(qd[perm])))
+                sol = p.calculateInverseKinematics2(
+                    body, links, targets,
+                    lowerLimits=lo_d.tolist(), upperLimits=hi_d.tolist(), jointRanges=(hi_d - lo_d).tolist(),
+                    restPoses=qd.tolist(), currentPositions=qd.tolist(),
+                    maxNumIterations=self.config.max_iterations, residualThreshold=self.config.residual_threshold, **k,
+                )
+                qd = np.clip(np.asarray(sol, float), lo_d, hi_d)
+                pb.iterations += 1
+            x = world.to_kin(qd[perm])[pb.dofs]
+            pb.note(x)
+            if pb.ok(x, self.config):
+                yield x

@@ -1,0 +1,676 @@
+"""A PyBullet session with the ADARS robot, the object and its support: the one mutable thing.
+
+``World`` owns its own DIRECT client (never the global default one; every call passes
+``physicsClientId``), so several worlds can live side by side.  It answers what IK, planning and
+execution need: ``set_q``, forward kinematics (``link_pose``, ``contact_points``), Jacobians, and
+collision queries that say *why* (each offending pair with its signed distance).
+
+Collision checking uses ``getClosestPoints`` over a precomputed list of link pairs rather than
+PyBullet's own self-collision flag:
+
+- self-collision pairs exclude links that are rigidly connected (fixed joints) or adjacent (one
+  movable joint apart), and pairs that already touch at the zero configuration (by construction);
+  a bounding-sphere test in numpy then leaves only the pairs that can be within the margin for
+  the exact query.  Pairs inside one hand (adapter included), and links two movable joints apart, are checked without
+  the margin (they work 1-2 cm apart by design); every other pair with it;
+- the object is a static concave triangle mesh (exact surface).  A link entirely inside a closed
+  mesh touches no triangle, so each link's interior probe point is also looked up in an
+  occupancy grid of the object (built once per object from ray casts);
+- the support is a box (table top) whose top face is just below the object's lowest point.
+
+Distances are signed (negative = penetration depth), metres.  A pair is reported when its
+distance is below its threshold (``margin``; for links allowed to touch the object,
+``-allowed_depth``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from ..errors import InputError, ToolkitError
+from .description import DESCRIPTION_FILE, SIDES, load_support
+from .urdf import USED_FINGERS, RobotModel, load_robot_model, resolved_urdf
+
+ALLOWED_DEPTH_M = 0.005  # links allowed to touch the object may penetrate it this deep
+TOUCH_TOL_M = 1e-6  # distances within this of the threshold count as touching, not colliding
+SPHERE_SLACK_M = 1e-3  # bounding spheres are inflated by this before the exact query
+GRID_PITCH_M = 0.004  # occupancy grid of the object's interior
+OBJECT = "object"
+SUPPORT = "support"
+
+
+@dataclass(frozen=True)
+class Collision:
+    """One offending pair: two link names (or ``'object'`` / ``'support'``) and their signed
+    distance (m, negative = penetration)."""
+
+    a: str
+    b: str
+    distance: float
+
+    def __iter__(self):  # so a caller can unpack (link_a, link_b, distance)
+        return iter((self.a, self.b, self.distance))
+
+
+class WorldClosedError(ToolkitError):
+    """A query on a World after close()."""
+
+
+def _quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """(n,4) xyzw quaternions -> (n,3,3) rotation matrices."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n,3) arrays (np.cross is several times slower at this size)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def mesh_hash(mesh) -> str:
+    """Content hash of a trimesh (vertices and faces)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()[:20]
+
+
+def _decomposition_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "bimanual-grasp-toolkit" / "vhacd"
+
+
+_DECOMP_MEMO: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+
+
+def convex_decomposition(mesh, **vhacd_args) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Approximate convex decomposition of ``mesh`` as [(vertices (k,3), faces (f,3))], through
+    trimesh/vhacdx (slow: seconds); cached per mesh hash in memory and on disk."""
+    key = mesh_hash(mesh) + hashlib.sha256(repr(sorted(vhacd_args.items())).encode()).hexdigest()[:8]
+    if key in _DECOMP_MEMO:
+        return _DECOMP_MEMO[key]
+    path = _decomposition_cache_dir() / f"{key}.npz"
+    parts: list[tuple[np.ndarray, np.ndarray]] = []
+    if path.is_file():
+        with np.load(path) as z:
+            parts = [(z[f"v{i}"], z[f"f{i}"]) for i in range(int(z["n"]))]
+    else:
+        from trimesh.decomposition import convex_decomposition as _vhacd
+
+        out = _vhacd(mesh, **vhacd_args)
+        out = out if isinstance(out, list) else [out]
+        for d in out:
+            v, f = (d["vertices"], d["faces"]) if isinstance(d, dict) else (d.vertices, d.faces)
+            parts.append((np.asarray(v, dtype=float), np.asarray(f, dtype=np.int64)))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            arrays = {f"v{i}": v for i, (v, _) in enumerate(parts)} | {f"f{i}": f for i, (_, f) in enumerate(parts)}
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+            np.savez_compressed(tmp, n=len(parts), **arrays)
+            os.replace(tmp, path)
+        except OSError:
+            pass  # the cache is an optimisation
+    _DECOMP_MEMO[key] = parts
+    return parts
+
+
+class _InteriorGrid:
+    """Occupancy of a closed mesh's interior on a regular grid (ray casts along +z, one per
+    column, parity of the crossings above each cell centre)."""
+
+    def __init__(self, mesh, pitch: float = GRID_PITCH_M):
+        lo, hi = mesh.bounds
+        self.lo = lo - pitch
+        shape = np.ceil((hi - lo + 2 * pitch) / pitch).astype(int) + 1
+        self.pitch = pitch
+        xs = self.lo[0] + pitch * np.arange(shape[0])
+        ys = self.lo[1] + pitch * np.arange(shape[1])
+        zs = self.lo[2] + pitch * np.arange(shape[2])
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        # a tiny irrational offset keeps the rays off edges and vertices of axis-aligned meshes
+        ox = gx.ravel() + pitch * 1.234567e-3
+        oy = gy.ravel() + pitch * 2.345678e-3
+        origins = np.c_[ox, oy, np.full(ox.size, lo[2] - 1.0)]
+        dirs = np.tile([0.0, 0.0, 1.0], (ox.size, 1))
+        locs, ray_idx, _ = mesh.ray.intersects_location(origins, dirs, multiple_hits=True)
+        occ = np.zeros(shape, dtype=bool)
+        order = np.argsort(ray_idx, kind="stable")
+        ray_idx, hz = ray_idx[order], locs[order, 2]
+        bounds = np.searchsorted(ray_idx, np.arange(ox.size + 1))
+        for r in np.nonzero(np.diff(bounds))[0]:
+            h = np.sort(hz[bounds[r] : bounds[r + 1]])
+            if h.size < 2:
+                continue
+            below = np.searchsorted(h, zs)  # crossings below each cell centre
+            occ.flat[r * shape[2] : (r + 1) * shape[2]] = (below % 2) == 1
+        self.occ = occ
+
+    def contains(self, pts: np.ndarray) -> np.ndarray:
+        ijk = np.round((pts - self.lo) / self.pitch).astype(int)
+        ok = np.all((ijk >= 0) & (ijk < np.array(self.occ.shape)), axis=1)
+        out = np.zeros(len(pts), dtype=bool)
+        i = ijk[ok]
+        out[ok] = self.occ[i[:, 0], i[:, 1], i[:, 2]]
+        return out
+
+
+class World:
+    """One PyBullet DIRECT session with the robot (fixed base), optionally an object and a support.
+
+    ``World(model=None, visuals=False)``: ``visuals=True`` loads the visual meshes (needed only for
+    :meth:`render`; it makes loading ~10x slower).  Use as a context manager or call
+    :meth:`close` (idempotent).
+    """
+
+    def __init__(self, model: RobotModel | None = None, *, visuals: bool = False, urdf: Path | str | None = None):
+        self.model = model if model is not None else load_robot_model()
+        self._cid = -1
+        urdf_path = resolved_urdf(urdf if urdf is not None else self.model.urdf)
+        self.object_id: int | None = None
+        self.support_id: int | None = None
+        self.support_top_z: float | None = None
+        self._object_mesh = None
+        self._grid: _InteriorGrid | None = None
+        self._object_bounds: np.ndarray | None = None
+        self._dynamic_object: int | None = None
+        self._states: np.ndarray | None = None
+        self._cid = p.connect(p.DIRECT)
+        if self._cid < 0:
+            raise ToolkitError("pybullet: could not open a DIRECT client")
+        self._k = {"physicsClientId": self._cid}
+        try:
+            flags = p.URDF_USE_IMPLICIT_CYLINDER | (0 if visuals else p.URDF_IGNORE_VISUAL_SHAPES)
+            self.robot = p.loadURDF(str(urdf_path), useFixedBase=True, flags=flags, **self._k)
+            self._index_joints()
+            self._prepare_collision_links()
+            self._prepare_self_pairs()
+            self.set_q(self.model.home)
+        except BaseException:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        if self._cid >= 0:
+            try:
+                p.disconnect(**self._k)
+            except p.error:
+                pass
+            self._cid = -1
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    @property
+    def closed(self) -> bool:
+        return self._cid < 0
+
+    @property
+    def client(self) -> int:
+        if self._cid < 0:
+            raise WorldClosedError("this World is closed")
+        return self._cid
+
+    def __repr__(self) -> str:
+        state = "closed" if self.closed else f"client={self._cid}"
+        obj = "" if self.object_id is None else ", object"
+        return f"World({state}, {self.model.n} joints{obj})"
+
+    # ------------------------------------------------------------------------------ structure
+    def _index_joints(self) -> None:
+        k = self._k
+        nj = p.getNumJoints(self.robot, **k)
+        info = [p.getJointInfo(self.robot, i, **k) for i in range(nj)]
+        self._link_index = {"world": -1}
+        self._link_name = {-1: "world"}
+        self._parent = {}
+        self._fixed = {}
+        joint_index = {}
+        for i, inf in enumerate(info):
+            name = inf[12].decode()
+            self._link_index[name] = i
+            self._link_name[i] = name
+            self._parent[i] = inf[16]
+            self._fixed[i] = inf[2] == p.JOINT_FIXED
+            if inf[2] != p.JOINT_FIXED:
+                joint_index[inf[1].decode()] = i
+        missing = [j for j in self.model.joint_names if j not in joint_index]
+        if missing or len(joint_index) != self.model.n:
+            raise InputError(f"URDF and RobotModel disagree on the movable joints (missing {missing[:4]})")
+        self._q_index = [joint_index[j] for j in self.model.joint_names]
+        # PyBullet numbers DOFs over movable joints in joint-index order
+        dof_of = {ji: d for d, ji in enumerate(sorted(joint_index.values()))}
+        self._dof_perm = np.array([dof_of[ji] for ji in self._q_index])
+        self._contact_keys = [(s, f) for s in SIDES for f in USED_FINGERS]
+        self._contact_idx = [self._link_index[self.model.contact_links[s][f]] for s, f in self._contact_keys]
+        self._q = np.array(self.model.home, dtype=float)
+
+    def _group(self, i: int) -> int:
+        """Root link of the rigid group (links joined by fixed joints) that holds link i."""
+        while i != -1 and self._fixed[i]:
+            i = self._parent[i]
+        return i
+
+    def _joint_hops(self, a: int, b: int) -> int:
+        """Movable joints on the kinematic path between links a and b."""
+
+        def chain(i: int) -> list[int]:
+            out = [i]
+            while i != -1:
+                i = self._parent[i]
+                out.append(i)
+            return out
+
+        ca, cb = chain(a), chain(b)
+        common = next(i for i in ca if i in set(cb))
+        hops = 0
+        for c in (ca, cb):
+            for i in c[: c.index(common)]:
+                hops += not self._fixed[i]
+        return hops
+
+    def _side_of(self, name: str) -> str | None:
+        for s in SIDES:
+            if name.startswith(s + "_"):
+                return s
+        return None
+
+    def _prepare_collision_links(self) -> None:
+        """Collision links, each with a bounding sphere and an interior probe point (COM frame)."""
+        import trimesh
+
+        k = self._k
+        links, centres, radii, probes = [], [], [], []
+        for i in range(p.getNumJoints(self.robot, **k)):
+            shapes = p.getCollisionShapeData(self.robot, i, **k)
+            if not shapes:
+                continue
+            pts, probe_pts = [], []
+            for sh in shapes:
+                gtype, dims, fname, lpos, lorn = sh[2], sh[3], sh[4], sh[5], sh[6]
+                if gtype == p.GEOM_MESH:
+                    v = np.asarray(trimesh.load(fname.decode(), force="mesh").vertices) * np.asarray(dims)
+                elif gtype == p.GEOM_BOX:
+                    h = np.asarray(dims) / 2
+                    v = np.array(list(itertools.product(*[(-a, a) for a in h])))
+                elif gtype == p.GEOM_SPHERE:
+                    v = np.array(list(itertools.product(*[(-dims[0], dims[0])] * 3)))
+                elif gtype in (p.GEOM_CYLINDER, p.GEOM_CAPSULE):
+                    length, r = dims[0], dims[1]
+                    hz = length / 2 + (r if gtype == p.GEOM_CAPSULE else 0.0)
+                    v = np.array(list(itertools.product((-r, r), (-r, r), (-hz, hz))))
+                else:
+                    raise InputError(f"link {self._link_name[i]}: unsupported collision geometry {gtype}")
+                rot = np.array(p.getMatrixFromQuaternion(lorn)).reshape(3, 3)
+                v = v @ rot.T + np.asarray(lpos)
+                pts.append(v)
+                probe_pts.append(v.mean(0))
+            allp = np.vstack(pts)
+            c = 0.5 * (allp.min(0) + allp.max(0))
+            links.append(i)
+            centres.append(c)
+            radii.append(np.linalg.norm(allp - c, axis=1).max())
+            probes.append(probe_pts[0])
+        self._col_links = np.array(links)
+        self._col_link_list = [int(i) for i in links]
+        self._col_centre = np.array(centres)
+        self._col_radius = np.array(radii)
+        self._col_probe = np.array(probes)
+        self._col_names = [self._link_name[i] for i in links]
+        self._col_pos = {i: n for n, i in enumerate(links)}
+
+    def _prepare_self_pairs(self) -> None:
+        """Link pairs to check for self-collision (see the module docstring)."""
+        groups = {i: self._group(i) for i in self._col_links}
+
+        def parent_group(g: int) -> int:
+            return -2 if g == -1 else self._group(self._parent[g])
+
+        cand = []
+        for a, b in itertools.combinations(self._col_links, 2):
+            ga, gb = groups[a], groups[b]
+            if ga == gb or parent_group(ga) == gb or parent_group(gb) == ga:
+                continue
+            cand.append((int(a), int(b)))
+        # pairs already touching at the zero configuration are so by construction
+        q0 = np.clip(np.zeros(self.model.n), self.model.lower, self.model.upper)
+        self._set_q_raw(q0)
+        keep, self.excluded_touching = [], []
+        for a, b in cand:
+            if p.getClosestPoints(self.robot, self.robot, 0.0, linkIndexA=a, linkIndexB=b, **self._k):
+                self.excluded_touching.append((self._link_name[a], self._link_name[b]))
+            else:
+                keep.append((a, b))
+        self.self_pairs = [(self._link_name[a], self._link_name[b]) for a, b in keep]
+        self._pair_a = np.array([a for a, _ in keep], dtype=int)
+        self._pair_b = np.array([b for _, b in keep], dtype=int)
+        self._pair_a_list = self._pair_a.tolist()
+        self._pair_b_list = self._pair_b.tolist()
+        self._pair_pa = np.array([self._col_pos[a] for a in self._pair_a], dtype=int)
+        self._pair_pb = np.array([self._col_pos[b] for b in self._pair_b], dtype=int)
+        self._pair_flat = self._pair_pa * len(self._col_links) + self._pair_pb
+        self._pair_rsum = self._col_radius[self._pair_pa] + self._col_radius[self._pair_pb]
+        self._limits: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        palms = {s: self.model.palm_links[s] for s in SIDES}
+        hand_links = {s: set() for s in SIDES}
+        for i in self._col_links:
+            name = self._link_name[i]
+            s = self._side_of(name)
+            if s is not None and (name in (palms[s], f"{s}_hand_support") or name[len(s) + 1 :].startswith("link_")):
+                hand_links[s].add(int(i))
+        # the margin is not applied inside a hand, nor to links two movable joints apart (the UR5
+        # base and upper arm, forearm and wrist 2, wrist 1 and 3, adapter and thumb base sit 1-2 cm
+        # apart in every configuration by design)
+        self._pair_in_hand = np.array(
+            [any(a in hand_links[s] and b in hand_links[s] for s in SIDES) or self._joint_hops(a, b) <= 2 for a, b in keep],
+            dtype=bool,
+        )
+
+    # ------------------------------------------------------------------------------ state
+    def _set_q_raw(self, q) -> None:
+        p.resetJointStatesMultiDof(self.robot, self._q_index, [[float(x)] for x in q], **self._k)
+        self._states = None
+
+    def set_q(self, q) -> None:
+        """Reset every movable joint to ``q``: (n,) rad in ``model.joint_names`` order."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.model.n,):
+            raise InputError(f"set_q: expected {self.model.n} joint values, got shape {q.shape}")
+        self.client  # raises when closed
+        self._set_q_raw(q)
+        self._q = q.copy()
+
+    @property
+    def q(self) -> np.ndarray:
+        return self._q.copy()
+
+    def link_index(self, link: str) -> int:
+        try:
+            return self._link_index[link]
+        except KeyError:
+            raise InputError(f"unknown link {link!r}") from None
+
+    def link_pose(self, link: str) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of a link's URDF frame at the current q: (position (3,), rotation (3,3))."""
+        i = self.link_index(link)
+        if i == -1:
+            return np.zeros(3), np.eye(3)
+        st = p.getLinkState(self.robot, i, computeForwardKinematics=True, **self._kw())
+        return np.array(st[4]), np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)
+
+    def contact_frames(self, q=None) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
+        """{(side, finger): (position (3,), rotation (3,3))} of the fingertip contact frames
+        (+z = outward pad normal), at ``q`` (or the current configuration)."""
+        if q is not None:
+            self.set_q(q)
+        sts = p.getLinkStates(self.robot, self._contact_idx, computeForwardKinematics=True, **self._kw())
+        pos = np.array([s[4] for s in sts])
+        rot = _quat_to_mat(np.array([s[5] for s in sts]))
+        return {key: (pos[i], rot[i]) for i, key in enumerate(self._contact_keys)}
+
+    def contact_points(self, q=None) -> dict[tuple[str, str], np.ndarray]:
+        """{(side, finger): (3,) world position} of the fingertip contact points at ``q``."""
+        return {k: v[0] for k, v in self.contact_frames(q).items()}
+
+    def _kw(self) -> dict:
+        self.client
+        return self._k
+
+    def jacobian(self, link: str, q=None, local_point=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """(6, n) world-frame Jacobian [linear; angular] of ``local_point`` (link URDF frame, m) on
+        ``link``, columns in ``model.joint_names`` order, at ``q`` (or the current configuration)."""
+        if q is not None:
+            self.set_q(q)
+        i = self.link_index(link)
+        st = p.getLinkState(self.robot, i, **self._kw())
+        # calculateJacobian wants the point in the link's centre-of-mass frame
+        r_in = np.array(p.getMatrixFromQuaternion(st[3])).reshape(3, 3)
+        lp = r_in.T @ (np.asarray(local_point, dtype=float) - np.array(st[2]))
+        qd = np.empty(self.model.n)
+        qd[self._dof_perm] = self._q
+        zeros = [0.0] * self.model.n
+        jl, ja = p.calculateJacobian(self.robot, i, lp.tolist(), qd.tolist(), zeros, zeros, **self._k)
+        j = np.vstack([np.asarray(jl), np.asarray(ja)])
+        return j[:, self._dof_perm]
+
+    # ------------------------------------------------------------------------------ object, support
+    @property
+    def touch_links(self) -> frozenset[str]:
+        """Links of the used fingers of both hands allowed to touch the object."""
+        return self.model.touch_links["right"] | self.model.touch_links["left"]
+
+    def load_object(self, mesh, *, support: bool = True, interior: bool = True) -> int:
+        """Place a ``trimesh.Trimesh`` (world coordinates, m) as a static exact (concave) mesh for
+        collision queries; replaces any previous object.  ``support``: also put (or move) the
+        table top under it (:meth:`add_support`).  ``interior``: build the occupancy grid that catches links
+        entirely inside a closed mesh (skipped for a mesh that is not watertight)."""
+        self.remove_object()
+        v = np.asarray(mesh.vertices, dtype=float)
+        f = np.asarray(mesh.faces, dtype=np.int64)
+        if v.ndim != 2 or len(v) < 4 or len(f) < 4 or not np.all(np.isfinite(v)):
+            raise InputError("load_object: the mesh needs at least 4 finite vertices and 4 faces")
+        k = self._kw()
+        shape = p.createCollisionShape(
+            p.GEOM_MESH, vertices=v.tolist(), indices=f.ravel().tolist(), flags=p.GEOM_FORCE_CONCAVE_TRIMESH, **k
+        )
+        self.object_id = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, **k)
+        self._object_mesh = mesh
+        self._object_bounds = np.array(mesh.bounds, dtype=float)
+        self._grid = _InteriorGrid(mesh) if interior and mesh.is_watertight else None
+        if support:
+            self.add_support()
+        return self.object_id
+
+    def remove_object(self) -> None:
+        for attr in ("object_id", "_dynamic_object"):
+            bid = getattr(self, attr)
+            if bid is not None and not self.closed:
+                p.removeBody(bid, **self._k)
+            setattr(self, attr, None)
+        self._object_mesh = self._grid = self._object_bounds = None
+
+    def add_support(self, size=None, xy=None, top_z: float | None = None, description: Path | str = DESCRIPTION_FILE) -> int:
+        """A box (table top) of ``size`` (3,) m whose top face is centred at ``xy`` (2,) and lies
+        ``gap_m`` below the object's lowest point (or at ``top_z`` / the yaml ``top_z_m``).
+        Defaults from the ``support:`` block of adars.yaml; replaces any previous support."""
+        self.remove_support()
+        spec = load_support(description)
+        size = np.asarray(spec.size_m if size is None else size, dtype=float)
+        xy = np.asarray(spec.xy_m if xy is None else xy, dtype=float)
+        if size.shape != (3,) or np.any(size <= 0) or xy.shape != (2,):
+            raise InputError(f"add_support: size must be 3 positive numbers and xy 2 numbers, got {size}, {xy}")
+        if top_z is None:
+            top_z = self._object_bounds[0, 2] - spec.gap_m if self._object_bounds is not None else spec.top_z_m
+        k = self._kw()
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=(size / 2).tolist(), **k)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=(size / 2).tolist(), rgbaColor=[0.55, 0.4, 0.3, 1], **k)
+        centre = [float(xy[0]), float(xy[1]), float(top_z - size[2] / 2)]
+        self.support_id = p.createMultiBody(0, shape, vis, basePosition=centre, **k)
+        self.support_top_z = float(top_z)
+        return self.support_id
+
+    def remove_support(self) -> None:
+        if self.support_id is not None and not self.closed:
+            p.removeBody(self.support_id, **self._k)
+        self.support_id = None
+        self.support_top_z = None
+
+    def dynamic_object(self, mass: float = 0.5, **vhacd_args) -> int:
+        """A dynamic body for the loaded object made of its convex decomposition (for execution
+        with physics; slow the first time, cached per mesh).  Not used by collision queries."""
+        if self._object_mesh is None:
+            raise InputError("dynamic_object: no object loaded")
+        if self._dynamic_object is not None:
+            return self._dynamic_object
+        parts = convex_decomposition(self._object_mesh, **vhacd_args)
+        k = self._kw()
+        mesh = self._object_mesh
+        com = np.asarray(mesh.center_mass if mesh.is_watertight else mesh.centroid, dtype=float)
+        # parts are in world coordinates: frame each shape at -com so the body origin is the com
+        shapes = [
+            p.createCollisionShape(p.GEOM_MESH, vertices=v.tolist(), collisionFramePosition=(-com).tolist(), **k)
+            for v, _ in parts
+        ]
+        n = len(shapes) - 1
+        body = p.createMultiBody(
+            baseMass=mass / len(shapes), baseCollisionShapeIndex=shapes[0], basePosition=com.tolist(),
+            linkMasses=[mass / len(shapes)] * n, linkCollisionShapeIndices=shapes[1:],
+            linkVisualShapeIndices=[-1] * n, linkPositions=[[0.0, 0.0, 0.0]] * n,
+            linkOrientations=[[0, 0, 0, 1]] * n, linkInertialFramePositions=[[0.0, 0.0, 0.0]] * n,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
+            linkJointTypes=[p.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n, **k,
+        )
+        self._dynamic_object = body
+        return body
+
+    # ------------------------------------------------------------------------------ collisions
+    def _link_points(self, local: np.ndarray) -> np.ndarray:
+        """(m,3) world positions of one point per collision link, given in its COM frame."""
+        a = self._states
+        if a is None:  # (m, 7): COM position, quaternion xyzw; cached until the next set_q
+            sts = p.getLinkStates(self.robot, self._col_link_list, **self._kw())
+            a = self._states = np.array([s[0] + s[1] for s in sts])
+        qv, qw = a[:, 3:6], a[:, 6:7]
+        t = 2.0 * _cross(qv, local)
+        return a[:, :3] + local + qw * t + _cross(qv, t)
+
+    def _pair_limits(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per pair: distance threshold and squared centre distance under which the bounding
+        spheres may be within it (cached per margin)."""
+        hit = self._limits.get(margin)
+        if hit is None:
+            thr = np.where(self._pair_in_hand, 0.0, margin)
+            reach = np.maximum(self._pair_rsum + thr + SPHERE_SLACK_M, 0.0)
+            hit = self._limits[margin] = (thr, reach**2)
+            if len(self._limits) > 16:
+                self._limits.pop(next(iter(self._limits)))
+        return hit
+
+    def self_collisions(self, margin: float = 0.0, first: bool = False) -> list[Collision]:
+        """Self-collisions at the current q: link pairs closer than ``margin`` (pairs inside one
+        hand or two joints apart: closer than 0), each as Collision(link_a, link_b, distance)."""
+        centre = self._link_points(self._col_centre)
+        thr, lim = self._pair_limits(float(margin))
+        # squared centre distances of the pairs from the Gram matrix (60 links: a few us)
+        g = centre @ centre.T
+        sq = g.diagonal()
+        d2 = (sq[:, None] + sq - 2.0 * g).take(self._pair_flat)
+        out: list[Collision] = []
+        body, k = self.robot, self._k
+        for i in np.flatnonzero(d2 < lim).tolist():
+            a, b, t = self._pair_a_list[i], self._pair_b_list[i], float(thr[i])
+            res = p.getClosestPoints(body, body, t if t > 0.0 else 0.0, linkIndexA=a, linkIndexB=b, **k)
+            if res:
+                d = min(r[8] for r in res)
+                if d < t - TOUCH_TOL_M:
+                    out.append(Collision(self._link_name[a], self._link_name[b], float(d)))
+                    if first:
+                        return out
+        return out
+
+    def _body_collisions(self, body: int, label: str, thresholds: dict[int, float], default: float, first: bool):
+        query = max([default, *thresholds.values(), 0.0])
+        res = p.getClosestPoints(self.robot, body, query, **self._kw())
+        worst: dict[int, float] = {}
+        for r in res:
+            li, d = r[3], r[8]
+            if d < thresholds.get(li, default) - TOUCH_TOL_M and d < worst.get(li, np.inf):
+                worst[li] = d
+                if first:
+                    break
+        return [Collision(self._link_name[li], label, float(d)) for li, d in sorted(worst.items())]
+
+    def object_collisions(
+        self, allowed_links: Iterable[str] = (), margin: float = 0.0, allowed_depth: float = ALLOWED_DEPTH_M,
+        first: bool = False,
+    ) -> list[Collision]:
+        """Robot links against the object at the current q: every link must stay ``margin`` away,
+        except ``allowed_links`` (e.g. :attr:`touch_links`), which may touch it and penetrate up to
+        ``allowed_depth``.  Links entirely inside a closed object are reported with distance
+        ``-inf``.  Empty when no object is loaded."""
+        if self.object_id is None:
+            return []
+        allowed = {self.link_index(n) for n in allowed_links}
+        thresholds = {i: -allowed_depth for i in allowed}
+        out = self._body_collisions(self.object_id, OBJECT, thresholds, margin, first)
+        if (out and first) or self._grid is None:
+            return out
+        # links wholly inside the object touch no triangle: look their probe points up
+        probe = self._link_points(self._col_probe)
+        lo, hi = self._object_bounds
+        near = np.nonzero(np.all((probe >= lo) & (probe <= hi), axis=1))[0]
+        if near.size:
+            inside = near[self._grid.contains(probe[near])]
+            seen = {c.a for c in out}
+            for n in inside:
+                name = self._col_names[n]
+                if name not in seen and int(self._col_links[n]) not in allowed:
+                    out.append(Collision(name, OBJECT, float("-inf")))
+                    if first:
+                        return out
+        return out
+
+    def support_collisions(self, margin: float = 0.0, first: bool = False) -> list[Collision]:
+        """Robot links closer than ``margin`` to the support box at the current q."""
+        if self.support_id is None:
+            return []
+        return self._body_collisions(self.support_id, SUPPORT, {}, margin, first)
+
+    def collisions(self, q=None, allowed_object_links: Iterable[str] = (), margin: float = 0.0) -> list[Collision]:
+        """Every offending pair (support, object, self) at ``q`` (or the current configuration)."""
+        if q is not None:
+            self.set_q(q)
+        return (
+            self.support_collisions(margin)
+            + self.object_collisions(allowed_object_links, margin)
+            + self.self_collisions(margin)
+        )
+
+    def in_collision(self, q, allowed_object_links: Iterable[str] = (), margin: float = 0.0) -> bool:
+        """True when ``q`` collides with the support, the object or itself (stops at the first hit)."""
+        self.set_q(q)
+        return bool(
+            self.support_collisions(margin, first=True)
+            or self.object_collisions(allowed_object_links, margin, first=True)
+            or self.self_collisions(margin, first=True)
+        )
+
+    # ------------------------------------------------------------------------------ picture
+    def render(self, width: int = 640, height: int = 480, eye=(0.0, 1.9, 1.5), target=(0.0, 0.35, 0.45),
+               up=(0.0, 0.0, 1.0), fov: float = 55.0) -> np.ndarray:
+        """(height, width, 3) uint8 RGB from PyBullet's CPU renderer (load with visuals=True to
+        see meshes)."""
+        k = self._kw()
+        view = p.computeViewMatrix(list(eye), list(target), list(up), **k)
+        proj = p.computeProjectionMatrixFOV(fov, width / height, 0.02, 10.0, **k)
+        img = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, **k)
+        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
+        return rgba[:, :, :3].copy()
