@@ -57,7 +57,8 @@ def test_grasp_contacts_json_on_a_catalog_object():
         "cloud", "normals", "approach", "slicing", "triplets", "grasp_search", "ik", "planning", "execution", "total"
     }
     assert doc["counts"]["fc_pairs"] >= 1 and doc["counts"]["pairs_tested"] >= 1
-    assert doc["object"]["n_points"] == 20000
+    # 20000 surface samples, less the bottom 3 cm that rests on the support (not searched)
+    assert 15000 < doc["object"]["n_points"] < 20000
     assert np.linalg.norm(doc["approach_axis"]) == pytest.approx(1.0)
 
 
@@ -67,7 +68,7 @@ def test_grasp_on_a_point_cloud_file_with_scale(ellipsoid_npy, tmp_path):
     p = run("grasp", str(mm), "--scale", "0.001", "--stages", "contacts", "--json")
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
-    assert doc["object"]["scale"] == 0.001 and doc["object"]["n_points"] == 8000
+    assert doc["object"]["scale"] == 0.001 and 6000 < doc["object"]["n_points"] < 8000
     # the pose maps file coordinates (times scale) to the world
     pose = doc["object"]["pose"]
     pt = np.loadtxt(mm)[0] * 0.001

@@ -193,7 +193,8 @@ def test_hand_mount(world):
 
 
 def test_contact_links_on_the_pad(world):
-    """Each contact frame sits on the tip mesh surface (palm side), +z = the mesh's outward normal."""
+    """Each contact frame sits on the tip mesh surface (palm side; the thumb's at its end),
+    +z = the mesh's outward normal."""
     m = world.model
     spec = load_fingertips()
     meshes = {
@@ -214,20 +215,22 @@ def test_contact_links_on_the_pad(world):
             assert 0.005 < np.linalg.norm(c_p - tip_p) < 0.02
             local = tip_r.T @ (c_p - tip_p)
             normal = tip_r.T @ c_r[:, 2]
-            assert np.allclose(local, spec.contact_offset_m, atol=1e-6)
-            assert np.allclose(normal, spec.contact_normal, atol=1e-6)
+            assert np.allclose(local, spec.offset(finger), atol=1e-6)
+            assert np.allclose(normal, spec.normal(finger), atol=1e-6)
             mesh = meshes[finger]
             closest, dist, tri = trimesh.proximity.closest_point(mesh, local[None])
             assert dist[0] < 2e-4  # on the surface
             assert mesh.face_normals[tri[0]] @ normal > 0.98  # outward normal
-            # the palm side: the tip moves along +normal when the distal joint flexes
+            # the palm side: the tip moves along +normal when the distal joint flexes (for the
+            # thumb, whose contact is at the end, along the contact frame's +y)
             j = m.finger_joints[side][finger][3]
             q2 = q.copy()
             q2[m.index(j)] += 1e-3
             world.set_q(q2)
             moved = world.link_pose(m.tip_links[side][finger])[0] - tip_p
             world.set_q(q)
-            assert moved @ c_r[:, 2] > 0.9 * np.linalg.norm(moved)
+            along = c_r[:, 1] if finger == "thumb" else c_r[:, 2]
+            assert moved @ along > 0.9 * np.linalg.norm(moved)
     world.set_q(m.home)
 
 

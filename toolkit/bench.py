@@ -159,3 +159,96 @@ def bench_metric(n_grasps: int = 300, seed: int = 0) -> list[dict]:
             }
         )
     return rows
+
+
+def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bool = False) -> list[dict]:
+    """Every IK solver on the same targets, one hand at a time (the arms share no joint).
+
+    Reachable targets: forward kinematics of random configurations whose palm lies near the
+    object's workspace point (the arm by analytic IK of a random palm pose there, fingers at
+    random in their middle range), kept only when collision-free in the PyBullet world.
+    A solve counts only if PyBullet's own forward kinematics puts every fingertip within 5 mm.
+    With ``catalog``, also the force-closure grasps found on the catalog objects (a solution
+    is not known to exist there)."""
+    from .registry import IK
+    from .robot.ik import SideProblem
+    from .robot.kinematics import load_kinematics
+    from .robot.targets import random_side_target
+    from .robot.urdf import load_robot_model
+    from .robot.world import World
+
+    kin = load_kinematics()
+    model = load_robot_model()
+    names = list(kin.joint_names)
+    perm = np.array([names.index(n) for n in model.joint_names])
+    home = np.empty(kin.nq)
+    home[perm] = model.home
+    rng = np.random.default_rng(seed)
+    centre = default_description().object_position
+    with World(model) as world:
+
+        class _Stages:  # what the pybullet solver needs from the IK stage
+            def __init__(self):
+                self.world, self.model = world, model
+
+            def to_model(self, q):
+                return np.asarray(q)[perm]
+
+            def to_kin(self, qm):
+                q = np.empty(len(qm))
+                q[perm] = qm
+                return q
+
+        stages = _Stages()
+
+        def free(q):
+            return not world.in_collision(q[perm])
+
+        sets = {"reachable": []}
+        for k in range(n_targets):
+            side = ("right", "left")[k % 2]
+            off = np.array([0.17 if side == "right" else -0.17, 0.0, 0.0])
+            sets["reachable"].append(random_side_target(kin, side, home, rng, centre + off, valid=free)[0])
+        if catalog:
+            from .catalog import catalog_names
+            from .pipeline import run_query
+
+            sets["catalog_fc"] = []
+            for name in catalog_names():
+                r = run_query(name, seed=0, stages="contacts")
+                if r.grasp is not None:
+                    from .robot.kinematics import SideTargets
+
+                    for i, side in enumerate(("right", "left")):
+                        sets["catalog_fc"].append(SideTargets(side, r.grasp.points[3 * i : 3 * i + 3], r.grasp.normals[3 * i : 3 * i + 3]))
+        rows = []
+        for target_set, targets in sets.items():
+            for name in solvers:
+                solver = IK.build(name)
+                ok, times, errs, iters = 0, [], [], []
+                for j, tg in enumerate(targets):
+                    pb = SideProblem(kin, tg, home.copy(), solver.config.orientation_weight_m)
+                    t0 = time.perf_counter()
+                    x = next(iter(solver.solve(pb, home[pb.dofs], np.random.default_rng(seed + j), world=stages)), None)
+                    times.append(time.perf_counter() - t0)
+                    iters.append(pb.iterations)
+                    if x is None:
+                        continue
+                    pts = world.contact_points(stages.to_model(pb.full(x)))
+                    err = max(np.linalg.norm(pts[(tg.side, f)] - tg.points[i]) for i, f in enumerate(("thumb", "index", "middle")))
+                    if err <= 0.005:
+                        ok += 1
+                        errs.append(err)
+                rows.append(
+                    {
+                        "targets": target_set,
+                        "solver": name,
+                        "n": len(targets),
+                        "success": ok / max(len(targets), 1),
+                        "median_ms": float(np.median(times) * 1e3),
+                        "p90_ms": float(np.percentile(times, 90) * 1e3),
+                        "mean_error_mm": float(np.mean(errs) * 1e3) if errs else float("nan"),
+                        "iterations_median": float(np.median(iters)),
+                    }
+                )
+    return rows

@@ -260,6 +260,27 @@ def bench_metric(
     _emit(rows, as_json, "force-closure metric")
 
 
+@bench_app.command("ik")
+def bench_ik(
+    solvers: str = typer.Option("transpose,dls,lm,pybullet,analytic", help="IK solvers, comma separated"),
+    targets: int = typer.Option(50, help="reachable one-hand targets (alternating right/left)"),
+    seed: int = typer.Option(0),
+    catalog: bool = typer.Option(False, "--catalog", help="also the force-closure grasps of the catalog objects"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """IK micro-benchmark: every solver on the same reachable targets (per hand)."""
+    from .bench import bench_ik as run
+    from .registry import IK
+
+    names = [s.strip() for s in solvers.split(",") if s.strip()]
+    for n in names:
+        if n not in IK.names():
+            _fail(f"--solvers: unknown IK solver {n!r}; known: {', '.join(IK.names())}")
+    with stdout_to_stderr(as_json):
+        rows = run(names, targets, seed, catalog)
+    _emit(rows, as_json, f"IK per hand ({targets} reachable targets, success = PyBullet FK within 5 mm)")
+
+
 def _emit(rows: list[dict], as_json: bool, title: str) -> None:
     if as_json:
         typer.echo(json.dumps(rows, indent=2))

@@ -36,7 +36,7 @@ class SearchConfig(BaseModel):
     max_pairs_per_axis: int = Field(200_000, ge=1, description="most triplet pairs tested per approach axis")
     max_hulls_per_axis: int = Field(400, ge=1, description="most exact Q1 hulls built per approach axis")
     time_budget_s: float = Field(60.0, gt=0, description="wall-clock safety net for the whole query")
-    max_candidates: int = Field(200, ge=1, description="most accepted grasps handed to IK/planning")
+    max_candidates: int = Field(50, ge=1, description="most accepted grasps handed to IK/planning")
 
 
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -45,7 +45,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "sampler": {"name": "opposed"},
     "pairing": {"name": "level_by_level"},
     "metric": {"name": "ferrari_canny"},
-    "ik": {"name": "dls"},
+    "ik": {"name": "analytic"},
     "planner": {"name": "rrt_connect"},
 }
 STRATEGY_FAMILIES = tuple(DEFAULTS)
@@ -216,6 +216,9 @@ def run_query(
     td: dict[str, float] = {}
     pts, normals, _ = make_cloud(obj, pipeline.cloud, rng_cloud, td)
     timings.cloud, timings.normals = td["cloud"], td["normals"]
+    if pipeline.cloud.bottom_clearance_m > 0:  # fingers cannot get under what the object rests on
+        keep = pts[:, 2] > pts[:, 2].min() + pipeline.cloud.bottom_clearance_m
+        pts, normals = pts[keep], normals[keep]
     cloud = Cloud(pts, normals)
     result.n_points = len(cloud)
     prog.passed("cloud")

@@ -844,7 +844,7 @@
     <child link="right_link_15.0_tip" />
     <origin rpy="0 0 0" xyz="0 0 0.0423" />
   </joint>
-  <!-- thumb pad contact: sphere r=0.0120 m about the link_15.0_tip origin (fit to link_15.0_tip.STL, max residual 0.0 um); point on the palm side, +z = outward normal -->
+  <!-- thumb pad contact: sphere r=0.0120 m about the link_15.0_tip origin (fit to link_15.0_tip.STL, max residual 0.0 um); point on the end, +z = outward normal -->
   <link name="right_thumb_contact">
     <inertial>
       <mass value="0" />
@@ -855,7 +855,7 @@
   <joint name="right_thumb_contact_joint" type="fixed">
     <parent link="right_link_15.0_tip" />
     <child link="right_thumb_contact" />
-    <origin xyz="0.012 0 0" rpy="1.57079632679 0 1.57079632679" />
+    <origin xyz="0 0 0.012" rpy="0 0 -1.57079632679" />
   </joint>
   <!-- index pad contact: sphere r=0.0120 m about the link_3.0_tip origin (fit to link_3.0_tip.STL, max residual 0.0 um); point on the palm side, +z = outward normal -->
   <link name="right_index_contact">
@@ -1719,7 +1719,7 @@
     <child link="left_link_15.0_tip" />
     <origin rpy="0 0 0" xyz="0 0 0.0423" />
   </joint>
-  <!-- thumb pad contact: sphere r=0.0120 m about the link_15.0_tip origin (fit to link_15.0_tip.STL, max residual 0.0 um); point on the palm side, +z = outward normal -->
+  <!-- thumb pad contact: sphere r=0.0120 m about the link_15.0_tip origin (fit to link_15.0_tip.STL, max residual 0.0 um); point on the end, +z = outward normal -->
   <link name="left_thumb_contact">
     <inertial>
       <mass value="0" />
@@ -1730,7 +1730,7 @@
   <joint name="left_thumb_contact_joint" type="fixed">
     <parent link="left_link_15.0_tip" />
     <child link="left_thumb_contact" />
-    <origin xyz="0.012 0 0" rpy="1.57079632679 0 1.57079632679" />
+    <origin xyz="0 0 0.012" rpy="0 0 -1.57079632679" />
   </joint>
   <!-- index pad contact: sphere r=0.0120 m about the link_3.0_tip origin (fit to link_3.0_tip.STL, max residual 0.0 um); point on the palm side, +z = outward normal -->
   <link name="left_index_contact">

@@ -26,6 +26,7 @@ hand:
   # Limits below are the p95 figures (the extremes need contorted fingers), index-middle capped
   # at 0.10 m so the two fingers can stay side by side.
   d_min_m: 0.02            # two fingertip pads (radius ~0.012 m) cannot come closer
+  d_min_index_middle_m: 0.035  # side by side, index and middle (bases 0.0435 m apart) touch below this
   d_max_m:
     thumb_index: 0.18
     thumb_middle: 0.20
@@ -44,8 +45,12 @@ fingertips:
   # <side>_<finger>_contact sits on the pad on the palm side: the direction the tip moves when the
   # distal joint flexes (axis y x offset z = +x of the tip link), at the pad radius.
   pad_radius_m: 0.012
-  contact_offset_m: [0.012, 0.0, 0.0]   # tip link frame
+  contact_offset_m: [0.012, 0.0, 0.0]   # tip link frame (index, middle)
   contact_normal: [1.0, 0.0, 0.0]       # tip link frame; the contact frame's +z
+  # The thumb opposes the fingers with its end (measured in urdf/build_adars.py: mean direction
+  # to the fingers 23 deg from the tip axis), so its contact is the end of the dome.
+  thumb_contact_offset_m: [0.0, 0.0, 0.012]
+  thumb_contact_normal: [0.0, 0.0, 1.0]
 support:
   # Table top under the object (PyBullet world): its top face is gap_m below the object's lowest
   # point; top_z_m when no object is loaded (an object of 0.30 m height centred at workspace

@@ -193,7 +193,15 @@ def fit_sphere(points: np.ndarray) -> tuple[np.ndarray, float, float]:
     return c, r, res
 
 
-def pad_contact(tip_mesh: Path, distal_axis: np.ndarray, tip_offset: np.ndarray) -> dict:
+# The thumb opposes the fingers with its end, not with the side its distal joint flexes towards:
+# over 5863 random right-hand configurations in which index and middle pads face the thumb, the
+# direction from the thumb tip to the fingers had mean (-0.17, -0.35, 0.92) in the thumb's tip
+# frame (23 deg from the tip axis), against (0.95, 0.31, -0.07) (the flexion side) for the index.
+# So the thumb's contact is the end of its dome; index and middle use the flexion side.
+END_OF_TIP = ("thumb",)
+
+
+def pad_contact(tip_mesh: Path, distal_axis: np.ndarray, tip_offset: np.ndarray, at_end: bool = False) -> dict:
     """Contact frame on a fingertip pad, in the tip link frame.
 
     The Allegro tip mesh (link_3.0_tip.STL, link_15.0_tip.STL, no visual origin offset so mesh
@@ -214,11 +222,11 @@ def pad_contact(tip_mesh: Path, distal_axis: np.ndarray, tip_offset: np.ndarray)
         raise RuntimeError(f"{tip_mesh.name}: pad is not a sphere about the tip origin (c={centre}, res={resid})")
     close = np.cross(distal_axis, tip_offset)
     close /= np.linalg.norm(close)
-    point = centre + radius * close
-    # contact frame: +z = outward normal (= close), y towards the finger's end (tip-link z made
-    # orthogonal to the normal), x = y cross z (lateral); no rpy gimbal lock for this frame
-    z = close
-    y = np.array([0.0, 0.0, 1.0]) - z[2] * z
+    z = np.array([0.0, 0.0, 1.0]) if at_end else close
+    point = centre + radius * z
+    # contact frame: +z = outward normal; y towards the finger's end (tip-link z made orthogonal
+    # to the normal) on the flexion side, towards the flexion side at the end; x = y cross z
+    y = (close if at_end else np.array([0.0, 0.0, 1.0])) - (close[2] if at_end else z[2]) * z
     y /= np.linalg.norm(y)
     rot = np.c_[np.cross(y, z), y, z]
     return {"centre": centre, "radius": radius, "residual": resid, "point": point, "normal": z, "rot": rot}
@@ -323,12 +331,12 @@ def build(robots: Path, desc: dict) -> tuple[str, dict]:
             if np.any(np.abs(vo_xyz) > 1e-12) or np.any(np.abs(vo_rpy) > 1e-12):
                 raise RuntimeError(f"{tip}: visual has an origin offset; pad_contact assumes none")
             mesh = resolve_package(vis.find("geometry/mesh").get("filename"), robots)
-            pad = pad_contact(mesh, axis, t_xyz)
+            pad = pad_contact(mesh, axis, t_xyz, at_end=finger in END_OF_TIP)
             info["pads"][(side, finger)] = pad
             name = f"{p}{finger}_contact"
             robot.append(ET.Comment(
                 f" {finger} pad contact: sphere r={pad['radius']:.4f} m about the {tip} origin (fit to "
-                f"{mesh.name}, max residual {pad['residual'] * 1e6:.1f} um); point on the palm side, +z = outward normal "
+                f"{mesh.name}, max residual {pad['residual'] * 1e6:.1f} um); point on the {'end' if finger in END_OF_TIP else 'palm side'}, +z = outward normal "
             ))
             robot.append(frame_link(name))
             robot.append(fixed_joint(name + "_joint", p + tip, name, np.round(pad["point"], 6), rpy_of(pad["rot"])))

@@ -41,7 +41,7 @@ def triangle_checks(p_t: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, ctx: Sear
     dmax = h.d_max
     # label_fingers makes the index the finger nearer the thumb, so thumb-index is the shorter
     # of the two thumb distances and thumb-middle the longer: this test is exact for the labels.
-    ok_dist = (d >= h.d_min_m).all(axis=1) & (d[:, 2] <= dmax[2]) & (np.minimum(d[:, 0], d[:, 1]) <= dmax[0]) & (
+    ok_dist = (d >= h.d_min).all(axis=1) & (d[:, 2] <= dmax[2]) & (np.minimum(d[:, 0], d[:, 1]) <= dmax[0]) & (
         np.maximum(d[:, 0], d[:, 1]) <= dmax[1]
     )
     area = 0.5 * np.linalg.norm(np.cross(p_a - p_t, p_b - p_t), axis=1)

@@ -34,6 +34,12 @@ class HandGeometry:
     d_max_index_middle_m: float
     area_max_m2: float
     finger_length_m: float
+    d_min_index_middle_m: float = 0.0
+
+    @property
+    def d_min(self) -> np.ndarray:
+        """(3,) lower limits for the pairs (thumb-index, thumb-middle, index-middle)."""
+        return np.array([self.d_min_m, self.d_min_m, max(self.d_min_m, self.d_min_index_middle_m)])
 
     @property
     def d_max(self) -> np.ndarray:
@@ -101,6 +107,7 @@ def load_description(path: Path | str = DESCRIPTION_FILE) -> RobotDescription:
             d_max_index_middle_m=float(h["d_max_m"]["index_middle"]),
             area_max_m2=float(h["area_max_m2"]),
             finger_length_m=float(h["finger_length_m"]),
+            d_min_index_middle_m=float(h.get("d_min_index_middle_m", h["d_min_m"])),
         )
         pos = _vec(data["workspace"], "object_position", f"{path}:workspace")
     except (KeyError, TypeError) as e:
@@ -154,8 +161,16 @@ class FingertipSpec:
     frames sit on it (tip-link frame, metres)."""
 
     pad_radius_m: float
-    contact_offset_m: np.ndarray  # (3,) contact point in the tip link frame
+    contact_offset_m: np.ndarray  # (3,) contact point in the tip link frame (index, middle)
     contact_normal: np.ndarray  # (3,) outward pad normal there (contact frame +z), tip link frame
+    thumb_contact_offset_m: np.ndarray  # (3,) the thumb's: the end of its dome
+    thumb_contact_normal: np.ndarray
+
+    def offset(self, finger: str) -> np.ndarray:
+        return self.thumb_contact_offset_m if finger == "thumb" else self.contact_offset_m
+
+    def normal(self, finger: str) -> np.ndarray:
+        return self.thumb_contact_normal if finger == "thumb" else self.contact_normal
 
 
 def load_fingertips(path: Path | str = DESCRIPTION_FILE) -> FingertipSpec:
@@ -166,6 +181,8 @@ def load_fingertips(path: Path | str = DESCRIPTION_FILE) -> FingertipSpec:
             float(f["pad_radius_m"]),
             _vec(f, "contact_offset_m", f"{path}:fingertips"),
             _vec(f, "contact_normal", f"{path}:fingertips"),
+            _vec(f, "thumb_contact_offset_m", f"{path}:fingertips"),
+            _vec(f, "thumb_contact_normal", f"{path}:fingertips"),
         )
     except (KeyError, TypeError) as e:
         raise InputError(f"{path}: fingertips: missing or malformed key {e}") from None

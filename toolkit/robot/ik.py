@@ -423,11 +423,13 @@ class PyBulletIK(_NumericStarts):
     class Config(IKConfig):
         name: Literal["pybullet"] = "pybullet"
         max_iterations: int = Field(200, ge=1, description="PyBullet iterations per call")
-        refinements: int = Field(10, ge=1, description="calls per start, each from the previous answer")
+        refinements: int = Field(20, ge=1, description="calls per start, each from the previous answer")
+        tolerance_m: float = Field(0.004, gt=0, le=0.005, description="accept fingertips within this distance")
         residual_threshold: float = Field(1e-5, gt=0)
         pad_radius_m: float = Field(0.012, gt=0, description="contact point to fingertip sphere centre")
         max_restarts: int = Field(10, ge=1, description="starts per side (the same starts as dls)")
         damping: float = Field(0.05, gt=0, description="damping of the arm move to the fitted palm pose")
+        null_space: bool = Field(False, description="pass joint limits and rest poses (PyBullet's null-space IK)")
 
     def solve(self, pb, x_home, rng, world=None):
         if world is None:
@@ -457,10 +459,12 @@ class PyBulletIK(_NumericStarts):
             qd[perm] = q_model
             for _ in range(self.config.refinements):
                 w.set_q(world.to_model(world.to_kin(qd[perm])))
+                limits = (
+                    dict(lowerLimits=lo_d.tolist(), upperLimits=hi_d.tolist(), jointRanges=(hi_d - lo_d).tolist(), restPoses=qd.tolist())
+                    if self.config.null_space else {}
+                )
                 sol = p.calculateInverseKinematics2(
-                    body, links, targets,
-                    lowerLimits=lo_d.tolist(), upperLimits=hi_d.tolist(), jointRanges=(hi_d - lo_d).tolist(),
-                    restPoses=qd.tolist(), currentPositions=qd.tolist(),
+                    body, links, targets, currentPositions=qd.tolist(), **limits,
                     maxNumIterations=self.config.max_iterations, residualThreshold=self.config.residual_threshold, **k,
                 )
                 qd = np.clip(np.asarray(sol, float), lo_d, hi_d)

@@ -1,0 +1,112 @@
+"""Conformance suite over every IK solver: reachable targets solved (checked by PyBullet FK),
+joint limits respected, same seed gives the same answer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.registry import IK
+from toolkit.robot.description import FINGERS, default_description
+from toolkit.robot.ik import SideProblem, kabsch
+from toolkit.robot.kinematics import load_kinematics
+from toolkit.robot.targets import random_side_target
+from toolkit.robot.urdf import load_robot_model
+from toolkit.robot.world import World
+
+# solvers that need seconds per target get fewer targets (they are the baselines)
+N_TARGETS = {"transpose": 2, "pybullet": 3}
+MIN_SUCCESS = {"transpose": 0.0, "pybullet": 0.5}
+
+
+class _Stages:
+    """The slice of the IK stage a solver may use (the pybullet solver needs the world)."""
+
+    def __init__(self, world, model, perm):
+        self.world, self.model, self.perm = world, model, perm
+
+    def to_model(self, q):
+        return np.asarray(q)[self.perm]
+
+    def to_kin(self, qm):
+        q = np.empty(len(qm))
+        q[self.perm] = qm
+        return q
+
+
+@pytest.fixture(scope="module")
+def setup():
+    kin = load_kinematics()
+    model = load_robot_model()
+    names = list(kin.joint_names)
+    perm = np.array([names.index(n) for n in model.joint_names])
+    home = np.empty(kin.nq)
+    home[perm] = model.home
+    world = World(model)
+    rng = np.random.default_rng(7)
+    centre = default_description().object_position
+    targets = []
+    for k in range(6):
+        side = ("right", "left")[k % 2]
+        off = np.array([0.17 if side == "right" else -0.17, 0.0, 0.0])
+        targets.append(random_side_target(kin, side, home, rng, centre + off, valid=lambda q: not world.in_collision(q[perm]))[0])
+    yield kin, home, _Stages(world, model, perm), targets
+    world.close()
+
+
+def _solve(name, setup, target, seed=0):
+    kin, home, stages, _ = setup
+    solver = IK.build(name)
+    pb = SideProblem(kin, target, home.copy(), solver.config.orientation_weight_m)
+    x = next(iter(solver.solve(pb, home[pb.dofs], np.random.default_rng(seed), world=stages)), None)
+    return pb, x
+
+
+@pytest.mark.parametrize("name", IK.names())
+def test_reachable_targets_are_solved_within_limits(name, setup):
+    kin, home, stages, targets = setup
+    targets = targets[: N_TARGETS.get(name, len(targets))]
+    solved = 0
+    for tg in targets:
+        pb, x = _solve(name, setup, tg)
+        if x is None:
+            continue
+        q = pb.full(x)
+        assert np.all(q >= kin.lower - 1e-9) and np.all(q <= kin.upper + 1e-9)
+        # independent check: PyBullet's forward kinematics of the answer
+        pts = stages.world.contact_points(stages.to_model(q))
+        err = max(np.linalg.norm(pts[(tg.side, f)] - tg.points[i]) for i, f in enumerate(FINGERS))
+        assert err <= 0.005, f"{name} reported a solution {err * 1e3:.1f} mm off"
+        # only the solved side moved
+        other = np.setdiff1d(np.arange(kin.nq), pb.dofs)
+        assert np.array_equal(q[other], home[other])
+        solved += 1
+    assert solved / len(targets) >= MIN_SUCCESS.get(name, 0.99), f"{name}: {solved}/{len(targets)}"
+
+
+@pytest.mark.parametrize("name", [n for n in IK.names() if n not in N_TARGETS])
+def test_same_seed_same_answer(name, setup):
+    tg = setup[3][1]
+    _, a = _solve(name, setup, tg, seed=3)
+    _, b = _solve(name, setup, tg, seed=3)
+    assert a is not None and np.array_equal(a, b)
+
+
+def test_unreachable_target_yields_nothing(setup):
+    kin, home, stages, targets = setup
+    far = targets[0].__class__(targets[0].side, targets[0].points + np.array([3.0, 0.0, 0.0]), targets[0].normals)
+    for name in ("dls", "analytic"):
+        pb, x = _solve(name, setup, far)
+        assert x is None
+        assert pb.best_err > 1.0  # the best attempt is reported, far from the target
+
+
+def test_kabsch_recovers_a_rigid_motion():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(6, 3))
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.random(random_state=1).as_matrix()
+    t = np.array([0.3, -0.2, 0.5])
+    R2, t2 = kabsch(a, a @ R.T + t)
+    assert np.allclose(R2, R) and np.allclose(t2, t)
