@@ -17,7 +17,8 @@ The only randomness (the bark of ``wood``) comes from a fixed-seed
 ``numpy.random.default_rng``; two runs on one machine write byte-identical
 files.  The catalog entries themselves (mass, friction, ...) live in
 ``objects/catalog.yaml``; meshes shipped by ``pybullet_data`` (football,
-angrybird, bunny, stone) are referenced from there and are not built here.
+angrybird, bunny) are referenced from there and are not built here.  plank.obj is built
+but kept out of the catalog (a flat board: a hard case, see catalog.yaml).
 """
 
 from __future__ import annotations

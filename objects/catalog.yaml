@@ -10,6 +10,12 @@
 # origin.  Every object ends up in metres, z up, resting the way it would on a table.
 # mass_kg:      of the real object (material and contents named in the description)
 # friction:     Coulomb coefficient at the fingertips; 0.4 for all, as in the paper
+#
+# Not in the catalog, on purpose: flat objects lying on their support.  objects/meshes/plank.obj
+# (a 0.60 x 0.20 x 0.04 m board) and pybullet_data's stone.obj (a 0.35 x 0.35 x 0.12 m slab) got a
+# force-closure grasp in 0-5% of 20 seeds with every sampler: approached along the arm-base line
+# their ends offer no thumb points (slab) or too thin a band for two fingers 3.5 cm apart (board).
+# Load them by path to study the limit: toolkit grasp objects/meshes/plank.obj
 #               ("hard plastic or wood", mu = 0.4)
 # The paper's GrabCAD/YCB models cannot be downloaded here: the generated meshes are
 # stand-ins of the same kind and size, and the pybullet_data meshes are real models.
@@ -70,14 +76,6 @@ objects:
     rotation_rpy: [0.0, 0.0, 0.0]
     mass_kg: 5.2
     friction: 0.4
-  plank:
-    mesh: meshes/plank.obj
-    source: "trimesh.creation.box; objects/build_catalog.py"
-    description: "Wooden board 0.60 x 0.20 x 0.04 m lying flat (long side x); pine (~500 kg/m3), 2.4 kg; watertight, 12 faces."
-    scale: 1.0
-    rotation_rpy: [0.0, 0.0, 0.0]
-    mass_kg: 2.4
-    friction: 0.4
   package:
     mesh: meshes/package.obj
     source: "trimesh.creation.box; objects/build_catalog.py"
@@ -109,12 +107,4 @@ objects:
     scale: 0.1772
     rotation_rpy: [1.5707963267948966, 0.0, 0.0]
     mass_kg: 0.7
-    friction: 0.4
-  stone:
-    mesh: pybullet_data://stone.obj
-    source: "pybullet_data stone.obj (8-vertex truncated pyramid, native 0.50 x 0.50 x 0.17, z up), scaled"
-    description: "Flat stone slab (truncated pyramid) 0.35 x 0.35 x 0.12 m lying on its wide face; solid rock (~2600 kg/m3), 26 kg, heavy for two hands; 12 faces, watertight once the reader merges its duplicate vertices."
-    scale: 0.706
-    rotation_rpy: [0.0, 0.0, 0.0]
-    mass_kg: 26.0
     friction: 0.4

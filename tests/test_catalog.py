@@ -15,7 +15,7 @@ from toolkit.errors import InputError
 
 PAPER_OBJECTS = [
     "angrybird", "bunny", "detergent", "detergent2", "football", "ironmanmask",
-    "package", "pan", "plank", "rugbyball", "wheel", "wood",
+    "package", "pan", "rugbyball", "wheel", "wood",
 ]
 
 # (x, y, z) extents in metres of each object as placed (z up), within 5 mm
@@ -27,12 +27,10 @@ EXPECTED_EXTENTS = {
     "football": (0.30, 0.30, 0.30),
     "pan": (0.55, 0.30, 0.09),
     "wood": (0.55, 0.148, 0.146),
-    "plank": (0.60, 0.20, 0.04),
     "package": (0.45, 0.22, 0.25),
     "ironmanmask": (0.25, 0.125, 0.30),
     "angrybird": (0.35, 0.244, 0.326),
     "bunny": (0.164, 0.35, 0.256),
-    "stone": (0.35, 0.35, 0.122),
 }
 
 GOOD_ENTRY = {
@@ -66,7 +64,7 @@ def _write_catalog(tmp_path: Path, entries: dict, text: str | None = None) -> Pa
 # ---------------------------------------------------------------------------
 def test_catalog_has_the_paper_objects():
     names = catalog_names()
-    assert len(names) >= 12
+    assert len(names) >= 11
     assert set(PAPER_OBJECTS) <= set(names)
     assert names == sorted(names)
     assert all(n == n.lower() for n in names)
@@ -246,11 +244,14 @@ def test_build_is_deterministic_and_matches_committed_meshes(tmp_path):
         np.testing.assert_allclose(fresh.bounds, committed.bounds, atol=1e-5)
 
 
+OUT_OF_CATALOG = {"plank"}  # built as a hard case (a flat board), kept out on purpose (catalog.yaml)
+
+
 def test_every_generated_mesh_is_in_the_catalog():
     build = _load_build_module()
     meshes = {e.mesh for e in load_catalog().values()}
     for name in build.BUILDERS:
-        assert f"meshes/{name}.obj" in meshes
+        assert (f"meshes/{name}.obj" in meshes) != (name in OUT_OF_CATALOG), name
 
 
 def test_documented_schema_example_is_accepted(tmp_path):

@@ -57,8 +57,8 @@ def test_grasp_contacts_json_on_a_catalog_object():
         "cloud", "normals", "approach", "slicing", "triplets", "grasp_search", "ik", "planning", "execution", "total"
     }
     assert doc["counts"]["fc_pairs"] >= 1 and doc["counts"]["pairs_tested"] >= 1
-    # 20000 surface samples, less the bottom 3 cm that rests on the support (not searched)
-    assert 15000 < doc["object"]["n_points"] < 20000
+    # 20000 surface samples, less the bottom 1 cm that rests on the support (not searched)
+    assert 17000 < doc["object"]["n_points"] < 20000
     assert np.linalg.norm(doc["approach_axis"]) == pytest.approx(1.0)
 
 

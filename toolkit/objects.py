@@ -52,7 +52,7 @@ class CloudConfig(StrategyConfig):
     normals_k: int = Field(12, ge=5, le=100, description="neighbours of the least-squares plane fit")
     min_extent_m: float = Field(0.2, ge=0.0, description="smaller objects do not need (or fit) two hands")
     bottom_clearance_m: float = Field(
-        0.03, ge=0.0, description="points this close above the lowest point rest on the support: not searched"
+        0.01, ge=0.0, description="points this close above the lowest point rest on the support: not searched"
     )
     camera_offset_m: list[float] = Field(
         [0.0, 0.5, 0.8], min_length=3, max_length=3,

@@ -42,7 +42,7 @@ class SearchConfig(BaseModel):
 DEFAULTS: dict[str, dict[str, Any]] = {
     "approach": {"name": "closest_to_v"},
     "slicer": {"name": "planar"},
-    "sampler": {"name": "opposed"},
+    "sampler": {"name": "cross_slice"},
     "pairing": {"name": "level_by_level"},
     "metric": {"name": "ferrari_canny"},
     "ik": {"name": "analytic"},

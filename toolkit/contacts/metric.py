@@ -111,7 +111,7 @@ class FerrariCanny:
         torque_origin: Literal["object", "contacts"] = Field(
             "object", description="torques about the cloud barycenter or the contacts' centroid"
         )
-        screen_directions: int = Field(256, ge=0, description="support-function directions of the upper-bound screen")
+        screen_directions: int = Field(96, ge=0, description="support-function directions of the upper-bound screen")
 
     def __init__(self, config: Config):
         self.config = config

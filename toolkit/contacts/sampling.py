@@ -116,6 +116,10 @@ class _TripletSampler:
             t, lo, hi = t[keep], lo[keep], hi[keep]
             it, ia, ib = st[t], sf[lo], sf[hi]
             ok, _, q, _ = triangle_checks(P[it], P[ia], P[ib], ctx, self.config.min_quality)
+            if self.config.max_normal_dot < 1.0:  # the thumb must oppose both fingers
+                Nn = cloud.normals
+                ok &= (Nn[it] * Nn[ia]).sum(axis=1) <= self.config.max_normal_dot
+                ok &= (Nn[it] * Nn[ib]).sum(axis=1) <= self.config.max_normal_dot
             it, ia, ib, q = it[ok], ia[ok], ib[ok], q[ok]
             ii, im = label_fingers(P[it], P[ia], P[ib], ia, ib)
             take = slice(0, max(n_wanted - n_ok, 0))
@@ -154,6 +158,9 @@ class _Common(StrategyConfig):
         0.2, ge=0.0, lt=1.0, description="|n . r| below this: neither thumb nor finger point (paper: 0)"
     )
     max_draw_factor: int = Field(20, ge=1, description="stop after this many draws per wanted triplet")
+    max_normal_dot: float = Field(
+        1.0, ge=-1.0, le=1.0, description="thumb normal . finger normal at most this (1: no test; 0: >= 90 deg apart)"
+    )
     thumb_normals: Literal["away", "toward"] = Field(
         "away", description="thumb points: normals away from the robot (paper) or towards it"
     )
@@ -177,6 +184,9 @@ class OpposedSampler(_TripletSampler):
 
     class Config(_Common):
         name: Literal["opposed"] = "opposed"
+        max_normal_dot: float = Field(
+            0.5, ge=-1.0, le=1.0, description="thumb normal . finger normal at most this (0.5: >= 60 deg apart)"
+        )
         pool_factor: int = Field(4, ge=1, description="candidates drawn per triplet kept")
         quality_weight: float = Field(0.25, ge=0.0, description="weight of the triangle quality in the score")
 

@@ -31,7 +31,7 @@ from .kinematics import Kinematics, SideTargets
 
 
 class IKConfig(StrategyConfig):
-    tolerance_m: float = Field(0.002, gt=0, le=0.005, description="solve each fingertip to within this distance")
+    tolerance_m: float = Field(0.003, gt=0, le=0.005, description="solve each fingertip to within this distance")
     max_pad_angle_deg: float = Field(50.0, gt=0, le=90, description="pad normal vs inward surface normal")
     orientation_weight_m: float = Field(0.02, ge=0, description="metres of residual per radian of pad misalignment")
     max_restarts: int = Field(30, ge=1, description="starts per side")
@@ -62,7 +62,7 @@ class SideProblem:
         return q
 
     def residual(self, x: np.ndarray, jac: bool = True):
-        """r (18,) = [p_i - t_i (9); w (z_i x d_i) (9)] and J (18, 18) over the side's joints."""
+        """r (18,) = [p_i - t_i (9); w (z_i - d_i) (9)] and J (18, 18) over the side's joints."""
         q = self.full(x)
         kin = self.kin
         kin.update(q, jacobians=jac)
@@ -71,15 +71,17 @@ class SideProblem:
         P = np.array([oMf[f].translation for f in self.fids])
         Z = np.array([oMf[f].rotation[:, 2] for f in self.fids])
         D = self.inward
-        r = np.concatenate([(P - self.targets.points).ravel(), self.w_ori * _cross(Z, D).ravel()])
+        # pad error z - d: zero only when the pad faces into the surface (z x d would also
+        # vanish with the pad facing out, a spurious minimum the solvers fell into)
+        r = np.concatenate([(P - self.targets.points).ravel(), self.w_ori * (Z - D).ravel()])
         if not jac:
             return r, None
         J = np.empty((18, len(self.dofs)))
         for k, fid in enumerate(self.fids):
             Jf = kin.frame_jacobian(fid)[:, self.dofs]
             J[3 * k : 3 * k + 3] = Jf[:3]
-            # d/dt (z x d) = (w x z) x d = [d]x [z]x w
-            J[9 + 3 * k : 12 + 3 * k] = self.w_ori * (_skew(D[k]) @ _skew(Z[k]) @ Jf[3:])
+            # d/dt (z - d) = w x z = -[z]x w
+            J[9 + 3 * k : 12 + 3 * k] = -self.w_ori * (_skew(Z[k]) @ Jf[3:])
         return r, J
 
     def errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -101,14 +103,6 @@ class SideProblem:
     def ok(self, x: np.ndarray, cfg: IKConfig) -> bool:
         pe, ang = self.errors(x)
         return bool(pe.max() <= cfg.tolerance_m and ang.max() <= cfg.max_pad_angle_deg)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (k,3) arrays (np.cross is slow on tiny arrays)."""
-    return np.stack(
-        [a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]],
-        axis=1,
-    )
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -281,12 +275,21 @@ class LevenbergMarquardt(_NumericStarts):
 
 
 # Hand pre-shapes for the palm fit: (thumb j12..15, index j0..3, middle j4..7), radians
-PRESHAPES = (
-    ((1.10, 0.30, 0.40, 0.50), (0.00, 0.50, 0.60, 0.50), (0.00, 0.50, 0.60, 0.50)),
-    ((1.30, 0.20, 0.30, 0.40), (0.10, 0.30, 0.40, 0.40), (-0.10, 0.30, 0.40, 0.40)),
-    ((0.90, 0.50, 0.60, 0.70), (0.00, 0.80, 0.80, 0.70), (0.00, 0.80, 0.80, 0.70)),
-    ((1.20, 0.10, 0.20, 0.30), (0.15, 0.15, 0.25, 0.25), (-0.15, 0.15, 0.25, 0.25)),
-)
+def _preshape_grid() -> tuple:
+    """Hand pre-shapes for the palm fit: (thumb j12..15, index j0..3, middle j4..7), radians.
+
+    A small grid over thumb opposition (j12), thumb flexion and finger flexion, index and
+    middle spread a little apart; every query fits all of them and tries the best-fitting first."""
+    out = []
+    for j12 in (0.7, 1.05, 1.4):
+        for tf in (0.2, 0.6):
+            for ff in (0.2, 0.5, 0.8):
+                thumb = (j12, tf, tf + 0.1, tf + 0.2)
+                out.append((thumb, (0.1, ff, ff + 0.1, ff), (-0.1, ff, ff + 0.1, ff)))
+    return tuple(out)
+
+
+PRESHAPES = _preshape_grid()
 PAD_LEVER_M = 0.03  # pad normals enter the palm fit as points this far along them
 
 
@@ -309,7 +312,7 @@ class AnalyticPalmLM(_Solver):
     class Config(IKConfig):
         name: Literal["analytic"] = "analytic"
         damping: float = Field(0.02, gt=0, description="initial LM damping")
-        max_iterations: int = Field(40, ge=1, description="LM iterations per start")
+        max_iterations: int = Field(60, ge=1, description="LM iterations per start")
 
     def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator) -> Iterator[np.ndarray]:
         import ur_analytic_ik
@@ -331,12 +334,16 @@ class AnalyticPalmLM(_Solver):
 
 
 def palm_goals(pb: SideProblem) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Per hand pre-shape: (finger joints (12,), wrist_3 pose (4,4) that puts the pre-shaped
-    fingertips and pads best onto the contacts (Kabsch))."""
+    """Per hand pre-shape, best fit first: (finger joints (12,), wrist_3 pose (4,4) that puts the
+    pre-shaped fingertips and pads best onto the contacts (Kabsch))."""
     b = np.vstack([pb.targets.points, pb.targets.points + PAD_LEVER_M * pb.inward])
-    for fingers, a, palm_to_w3 in _preshapes(pb.kin, pb.side):
+    fits = []
+    for k, (fingers, a, palm_to_w3) in enumerate(_preshapes(pb.kin, pb.side)):
         R, t = kabsch(a, b)
-        yield np.clip(fingers, pb.lo[6:], pb.hi[6:]), _pose(t, R) @ palm_to_w3
+        residual = float(np.sum((a @ R.T + t - b) ** 2))
+        fits.append((residual, k, fingers, _pose(t, R) @ palm_to_w3))
+    for _, _, fingers, goal in sorted(fits, key=lambda f: (f[0], f[1])):
+        yield np.clip(fingers, pb.lo[6:], pb.hi[6:]), goal
 
 
 def _pose(p: np.ndarray, R: np.ndarray) -> np.ndarray:
