@@ -8,7 +8,7 @@ import pytest
 
 from toolkit.registry import IK
 from toolkit.robot.description import FINGERS, default_description
-from toolkit.robot.ik import SideProblem, kabsch
+from toolkit.robot.ik import IKWorld, SideProblem, kabsch
 from toolkit.robot.kinematics import load_kinematics
 from toolkit.robot.targets import random_side_target
 from toolkit.robot.urdf import load_robot_model
@@ -19,30 +19,14 @@ N_TARGETS = {"transpose": 2, "pybullet": 3}
 MIN_SUCCESS = {"transpose": 0.0, "pybullet": 0.5}
 
 
-class _Stages:
-    """The slice of the IK stage a solver may use (the pybullet solver needs the world)."""
-
-    def __init__(self, world, model, perm):
-        self.world, self.model, self.perm = world, model, perm
-
-    def to_model(self, q):
-        return np.asarray(q)[self.perm]
-
-    def to_kin(self, qm):
-        q = np.empty(len(qm))
-        q[self.perm] = qm
-        return q
-
-
 @pytest.fixture(scope="module")
 def setup():
     kin = load_kinematics()
     model = load_robot_model()
-    names = list(kin.joint_names)
-    perm = np.array([names.index(n) for n in model.joint_names])
-    home = np.empty(kin.nq)
-    home[perm] = model.home
     world = World(model)
+    stages = IKWorld.create(world, model, kin)
+    perm = stages.perm
+    home = stages.to_kin(model.home)
     rng = np.random.default_rng(7)
     centre = default_description().object_position
     targets = []
@@ -50,7 +34,7 @@ def setup():
         side = ("right", "left")[k % 2]
         off = np.array([0.17 if side == "right" else -0.17, 0.0, 0.0])
         targets.append(random_side_target(kin, side, home, rng, centre + off, valid=lambda q: not world.in_collision(q[perm]))[0])
-    yield kin, home, _Stages(world, model, perm), targets
+    yield kin, home, stages, targets
     world.close()
 
 

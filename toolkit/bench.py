@@ -171,7 +171,7 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
     With ``catalog``, also the force-closure grasps found on the catalog objects (a solution
     is not known to exist there)."""
     from .registry import IK
-    from .robot.ik import SideProblem
+    from .robot.ik import IKWorld, SideProblem
     from .robot.kinematics import load_kinematics
     from .robot.targets import random_side_target
     from .robot.urdf import load_robot_model
@@ -179,27 +179,12 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
 
     kin = load_kinematics()
     model = load_robot_model()
-    names = list(kin.joint_names)
-    perm = np.array([names.index(n) for n in model.joint_names])
-    home = np.empty(kin.nq)
-    home[perm] = model.home
     rng = np.random.default_rng(seed)
     centre = default_description().object_position
     with World(model) as world:
-
-        class _Stages:  # what the pybullet solver needs from the IK stage
-            def __init__(self):
-                self.world, self.model = world, model
-
-            def to_model(self, q):
-                return np.asarray(q)[perm]
-
-            def to_kin(self, qm):
-                q = np.empty(len(qm))
-                q[perm] = qm
-                return q
-
-        stages = _Stages()
+        stages = IKWorld.create(world, model, kin)
+        perm = stages.perm
+        home = stages.to_kin(model.home)
 
         def free(q):
             return not world.in_collision(q[perm])

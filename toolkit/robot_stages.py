@@ -14,6 +14,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .robot.description import FINGERS, SIDES, RobotDescription
+from .robot.ik import IKWorld
 from .robot.kinematics import Kinematics, SideTargets, load_kinematics
 from .robot.urdf import load_robot_model, urdf_relative_path
 
@@ -44,11 +45,8 @@ class RobotStages:
         self.ik = pipeline.build("ik")
         self.model = load_robot_model()
         self.kin: Kinematics = load_kinematics()
-        names = list(self.kin.joint_names)
-        if sorted(names) != sorted(self.model.joint_names):
-            raise ConfigError("the kinematics model and the robot model disagree on the joint names")
-        self.perm = np.array([names.index(n) for n in self.model.joint_names])  # model order -> kin index
         self.world = World(self.model)
+        self.order = IKWorld.create(self.world, self.model, self.kin)
         if obj.mesh is None:
             raise ConfigError(f"{obj.source}: IK needs a mesh for collision checking; point-cloud files support --stages contacts only")
         self.world.load_object(obj.mesh)
@@ -65,12 +63,10 @@ class RobotStages:
         self.world.close()
 
     def to_kin(self, q_model: np.ndarray) -> np.ndarray:
-        q = np.empty(len(q_model))
-        q[self.perm] = q_model
-        return q
+        return self.order.to_kin(q_model)
 
     def to_model(self, q_kin: np.ndarray) -> np.ndarray:
-        return np.asarray(q_kin)[self.perm]
+        return self.order.to_model(q_kin)
 
     # ------------------------------------------------------------------ IK
     def verify(self, q_kin: np.ndarray, targets: dict[str, SideTargets], sides=SIDES) -> tuple[float, dict]:
@@ -98,7 +94,7 @@ class RobotStages:
         for s in SIDES:
             pb = SideProblem(self.kin, targets[s], q.copy(), self.ik.config.orientation_weight_m)
             best, reason, found = (np.inf, None), f"{s}: no solution within the solver's budget", False
-            for x in self.ik.solve(pb, self.home_kin[pb.dofs], rng, world=self):
+            for x in self.ik.solve(pb, self.home_kin[pb.dofs], rng, world=self.order):
                 cand = q.copy()
                 cand[pb.dofs] = x
                 err, _ = self.verify(cand, targets, sides=(s,))

@@ -61,14 +61,31 @@ def strict_force_closure(W: np.ndarray) -> bool:
     zero: with lambda = 1 + x, x >= 0, solve min |W^T x + W^T 1| by NNLS."""
     if W.shape[0] < 7:
         return False
+    A = np.ascontiguousarray(W.T)
+    b = -A.sum(axis=1)
+    res = _nnls_residual(A, b, 50 * W.shape[0])
+    if res > GATE_RESIDUAL_TOL * max(1.0, float(np.linalg.norm(b))):
+        return False
     # rank 6 <=> sigma_min(W) > tol * max(1, sigma_max(W)); the eigenvalues of the 6x6 Gram
     # matrix are the squared singular values (cheaper than an SVD of W)
-    ev = np.linalg.eigvalsh(W.T @ W)
-    if ev[0] <= (GATE_RANK_TOL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2:
-        return False
-    A = W.T
-    _, res = nnls(A, -A.sum(axis=1), maxiter=50 * W.shape[0])
-    return bool(res <= GATE_RESIDUAL_TOL * max(1.0, np.linalg.norm(A.sum(axis=1))))
+    ev = np.linalg.eigvalsh(A @ W)
+    return bool(ev[0] > (GATE_RANK_TOL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2)
+
+
+try:  # scipy's compiled solver without the public wrapper's argument checks (~7 us of 40)
+    from scipy.optimize._nnls import _nnls as _nnls_core
+
+    def _nnls_residual(A: np.ndarray, b: np.ndarray, maxiter: int) -> float:
+        x, rnorm, info = _nnls_core(A, b, maxiter)
+        return float(rnorm) if info != 3 else float(np.inf)
+
+except ImportError:  # pragma: no cover - other scipy versions
+
+    def _nnls_residual(A: np.ndarray, b: np.ndarray, maxiter: int) -> float:
+        try:
+            return float(nnls(A, b, maxiter=maxiter)[1])
+        except RuntimeError:
+            return float(np.inf)
 
 
 def hull_epsilon(W: np.ndarray) -> float:

@@ -109,6 +109,31 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+@dataclass
+class IKWorld:
+    """What a solver may use of the simulator: the PyBullet world, the robot model, and the
+    mapping between the model's joint order (World, JSON) and the kinematics' order."""
+
+    world: object  # toolkit.robot.world.World
+    model: object  # toolkit.robot.urdf.RobotModel
+    perm: np.ndarray  # model joint i is kinematics index perm[i]
+
+    @classmethod
+    def create(cls, world, model, kin: Kinematics) -> "IKWorld":
+        names = list(kin.joint_names)
+        if sorted(names) != sorted(model.joint_names):
+            raise ConfigError("the kinematics model and the robot model disagree on the joint names")
+        return cls(world, model, np.array([names.index(n) for n in model.joint_names]))
+
+    def to_model(self, q_kin: np.ndarray) -> np.ndarray:
+        return np.asarray(q_kin)[self.perm]
+
+    def to_kin(self, q_model: np.ndarray) -> np.ndarray:
+        q = np.empty(len(q_model))
+        q[self.perm] = q_model
+        return q
+
+
 class _Solver:
     def __init__(self, config):
         self.config = config
@@ -177,6 +202,18 @@ class JacobianTranspose(_Solver):
         return x
 
 
+MAX_STEP_RAD = 0.4  # largest joint change of one damped step
+
+
+def damped_step(J: np.ndarray, e: np.ndarray, lam: float) -> np.ndarray:
+    """J^T (J J^T + lambda^2 I)^-1 e, scaled down so no joint moves more than MAX_STEP_RAD."""
+    A = J @ J.T
+    A[np.diag_indices_from(A)] += lam**2
+    step = J.T @ np.linalg.solve(A, e)
+    n = np.abs(step).max()
+    return step * (MAX_STEP_RAD / n) if n > MAX_STEP_RAD else step
+
+
 def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm: bool):
     """Damped least squares (fixed damping) or Levenberg-Marquardt (adaptive damping)."""
     x = x0.copy()
@@ -187,13 +224,7 @@ def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm
         if np.abs(r[:9]).max() < 0.5 * cfg.tolerance_m / np.sqrt(3):
             if pb.ok(x, cfg):
                 return x
-        A = J @ J.T
-        A[np.diag_indices_from(A)] += lam**2
-        step = J.T @ np.linalg.solve(A, r)
-        n = np.abs(step).max()
-        if n > 0.4:
-            step *= 0.4 / n
-        xn = np.clip(x - step, pb.lo, pb.hi)
+        xn = np.clip(x - damped_step(J, r, lam), pb.lo, pb.hi)
         rn, Jn = pb.residual(xn)
         cn = rn @ rn
         if not lm or cn < cost:
@@ -236,13 +267,7 @@ def _arm_to_pose(pb: SideProblem, x: np.ndarray, goal: np.ndarray, lam: float, i
         if np.abs(e_p).max() < 1e-3 and np.abs(e_o).max() < 1e-2:
             break
         J = kin.frame_jacobian(fid)[:, arm]
-        A = J @ J.T
-        A[np.diag_indices_from(A)] += lam**2
-        step = J.T @ np.linalg.solve(A, e)
-        n = np.abs(step).max()
-        if n > 0.4:
-            step *= 0.4 / n
-        x[:6] = np.clip(x[:6] - step, pb.lo[:6], pb.hi[:6])
+        x[:6] = np.clip(x[:6] - damped_step(J, e, lam), pb.lo[:6], pb.hi[:6])
     return x
 
 
