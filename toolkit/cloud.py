@@ -122,3 +122,39 @@ def estimate_normals(
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     norm[norm == 0] = 1.0
     return n / norm
+
+
+def mirror_complete(
+    points: np.ndarray, normals: np.ndarray, viewpoint: np.ndarray, bin_m: float = 0.005, widest: float = 0.99
+) -> tuple[np.ndarray, np.ndarray]:
+    """Complete a single-view cloud by symmetry (after Bohg et al., "Mind the gap", ICRA 2011).
+
+    The hidden side of most household objects mirrors the visible one about a vertical plane
+    facing the sensor, through the object's widest section across the view (the silhouette of
+    a convex object).  The visible points are binned by depth along the horizontal viewing
+    direction (``bin_m``); the plane goes through the deepest bin whose width across the view
+    is at least ``widest`` of the largest width (a sphere: its equator; a box seen from above:
+    the back edge of its top face).  Points in front of the plane are mirrored behind it, normals
+    with them.  Returns the visible and mirrored points together (and normals)."""
+    c = points.mean(axis=0)
+    v = c - np.asarray(viewpoint, float)
+    v[2] = 0.0
+    nv = np.linalg.norm(v)
+    if nv < 1e-9:  # looking straight down: nothing to mirror horizontally
+        return points, normals
+    v /= nv
+    u = np.array([-v[1], v[0], 0.0])
+    depth, lateral = points @ v, points @ u
+    b = np.floor((depth - depth.min()) / bin_m).astype(np.int64)
+    nb = int(b.max()) + 1
+    lo = np.full(nb, np.inf)
+    hi = np.full(nb, -np.inf)
+    np.minimum.at(lo, b, lateral)
+    np.maximum.at(hi, b, lateral)
+    width = np.where(np.isfinite(lo), hi - lo, 0.0)
+    k = int(np.flatnonzero(width >= widest * width.max()).max())
+    s0 = depth.min() + (k + 0.5) * bin_m
+    front = depth < s0
+    mp = points[front] + 2.0 * (s0 - depth[front])[:, None] * v
+    mn = normals[front] - 2.0 * (normals[front] @ v)[:, None] * v
+    return np.vstack([points, mp]), np.vstack([normals, mn])

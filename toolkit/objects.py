@@ -55,8 +55,11 @@ class CloudConfig(StrategyConfig):
         0.01, ge=0.0, description="points this close above the lowest point rest on the support: not searched"
     )
     camera_offset_m: list[float] = Field(
-        [0.0, 0.5, 0.8], min_length=3, max_length=3,
-        description="scan: camera position relative to the object centre (world axes; the robot is at -y)",
+        [0.0, -0.7, 0.6], min_length=3, max_length=3,
+        description="scan: camera position relative to the object centre (world axes; default: above the robot)",
+    )
+    complete: Literal["none", "mirror"] = Field(
+        "mirror", description="scan: complete the hidden side by mirror symmetry, or search the visible part only"
     )
     scan_noise: bool = Field(True, description="scan: sensor noise model on")
 
@@ -220,6 +223,10 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
         )
     t1 = time.perf_counter()
     normals = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=viewpoint)
+    if viewpoint is not None and cfg.complete == "mirror":
+        from .cloud import mirror_complete
+
+        pts, normals = mirror_complete(pts, normals, viewpoint)
     if timings is not None:
         timings["cloud"] = (t1 - t0) * 1e3
         timings["normals"] = (time.perf_counter() - t1) * 1e3
