@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -37,6 +37,10 @@ class SearchConfig(BaseModel):
     max_hulls_per_axis: int = Field(400, ge=1, description="most exact Q1 hulls built per approach axis")
     time_budget_s: float = Field(60.0, gt=0, description="wall-clock safety net for the whole query")
     max_candidates: int = Field(50, ge=1, description="most accepted grasps handed to IK/planning")
+    order: Literal["pairing", "best_bound"] = Field(
+        "pairing",
+        description="within a block of ~4000 pairs: the pairing's order (paper), or the highest Q1 bound first",
+    )
 
 
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -262,6 +266,7 @@ def run_query(
             gen = candidate_grasps(
                 cloud, trip["right"], trip["left"], order, metric, axis, sc, deadline,
                 pipeline.search.max_pairs_per_axis, pipeline.search.max_hulls_per_axis,
+                best_bound_first=pipeline.search.order == "best_bound",
             )
             if result.trace is None or result.grasp is None:
                 result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)

@@ -43,6 +43,7 @@ def candidate_grasps(
     deadline: float,
     max_pairs: int,
     max_hulls: int,
+    best_bound_first: bool = False,
 ) -> Iterator[Grasp]:
     """Yield accepted grasps in the order of ``level_pairs`` then (right row, left column).
 
@@ -91,9 +92,13 @@ def candidate_grasps(
                     return
                 upper = np.maximum(Hr[r0 : r0 + rows_per, None, :], Hl[None, :, :]).min(axis=2)
                 base = counts.pairs_tested
-                for h in np.flatnonzero(upper.reshape(-1) >= thr):
+                flat = upper.reshape(-1)
+                hits = np.flatnonzero(flat >= thr)
+                if best_bound_first:  # within the block, the loosest-bounded (most promising) pairs first
+                    hits = hits[np.argsort(-flat[hits], kind="stable")]
+                for h in hits:
                     if counts.hulls >= hulls_end or time.perf_counter() > deadline:
-                        counts.pairs_tested = base + int(h)
+                        counts.pairs_tested = base + (upper.size if best_bound_first else int(h))
                         counts.search_s += time.perf_counter() - t0
                         return
                     a, b = r0 + h // len(tl), h % len(tl)
@@ -105,7 +110,7 @@ def candidate_grasps(
                     if value < thr:
                         continue
                     counts.fc_pairs += 1
-                    counts.pairs_tested = base + int(h) + 1
+                    counts.pairs_tested = base + (upper.size if best_bound_first else int(h) + 1)
                     counts.search_s += time.perf_counter() - t0
                     yield _grasp(cloud, tr, tl, a, b, metric._quality(value, True, origin, scale), axis)
                     t0 = time.perf_counter()
