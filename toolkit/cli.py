@@ -297,6 +297,56 @@ def _emit(rows: list[dict], as_json: bool, title: str) -> None:
     Console(width=220).print(t)
 
 
+@app.command("run")
+def run_experiment_cmd(
+    experiment: Path = typer.Argument(..., help="experiment file (YAML): objects x variants x trials"),
+    executor: Optional[str] = typer.Option(None, "--executor", help="override the file's executor: serial|process|ray"),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="override the file's executor.workers"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="progress bar on stderr"),
+) -> None:
+    """Run an experiment file: trials.csv (resumed if present), summary.csv, plots, report.md."""
+    from .errors import ToolkitError
+
+    with stdout_to_stderr(True):  # PyBullet and workers print at import: keep stdout for the result
+        try:
+            from .runner import run
+
+            outcome = run(experiment, progress=progress, executor=executor, workers=workers)
+        except ToolkitError as e:
+            _fail(str(e))
+        except KeyboardInterrupt:
+            typer.echo(
+                f"interrupted: the finished trials are in trials.csv; run `toolkit run {experiment}` again to resume",
+                err=True,
+            )
+            raise typer.Exit(130)
+    o = outcome
+    resumed = f", {o.n_resumed} already in trials.csv" if o.n_resumed else ""
+    crashed = f", {o.n_crashed} crashed" if o.n_crashed else ""
+    typer.echo(
+        f"{o.n_success}/{o.n_trials} trials succeeded{crashed} ({o.n_run} run in {o.wall_s:.1f} s on "
+        f"{o.executor} x{o.workers}{resumed}); report: {o.output / 'report.md'}"
+    )
+    raise typer.Exit(0 if o.all_succeeded else 1)
+
+
+@app.command("validate")
+def validate_experiment_cmd(
+    experiment: Path = typer.Argument(..., help="experiment file (YAML) to check without running it"),
+) -> None:
+    """Check an experiment file without running it (keys, strategies, types, objects)."""
+    from .errors import ToolkitError
+
+    with stdout_to_stderr(True):
+        try:
+            from .experiment import load_experiment
+
+            exp = load_experiment(experiment)
+        except ToolkitError as e:
+            _fail(str(e))
+    typer.echo(exp.summary())
+
+
 def main() -> None:
     try:
         app()

@@ -1,0 +1,23 @@
+# The README's main job: every IK solver on the force-closure grasps of every catalog object.
+#   toolkit run experiments/ablation.yaml       -> results/ablation/ (relative to the current folder)
+# Sized to finish within 10 minutes on 2 cores with the process executor: measured 6.3 min for
+# the 880 trials (378 s wall, 2 workers). To keep it there, each trial hands at most 5 force-closure
+# candidates to IK, and each solver is bounded by restarts and iterations chosen so that a trial
+# costs 0.5-1.5 s with every solver (mean: lm 0.5, dls 0.6, transpose 0.7, analytic 1.0, pybullet
+# 1.5 s); the wall-clock budgets (time_budget_s) are only a safety net that does not bind, so
+# the rows are reproducible whatever the machine load.
+# The same seeds give every solver the same candidates (trial t of an object has one seed).
+name: ablation
+objects: [angrybird, bunny, detergent, detergent2, football, ironmanmask, package, pan, rugbyball, wheel, wood]
+trials: 16
+seed: 0
+stages: ik
+pipeline:
+  search: {max_candidates: 5}
+variants:
+  - {name: transpose, ik: {name: transpose, max_restarts: 3, max_iterations: 500, time_budget_s: 30}}
+  - {name: dls,       ik: {name: dls, max_restarts: 5, time_budget_s: 30}}
+  - {name: pybullet,  ik: {name: pybullet, max_restarts: 3, refinements: 10, max_iterations: 100, time_budget_s: 30}}
+  - {name: lm,        ik: {name: lm, max_restarts: 5, time_budget_s: 30}}
+  - {name: analytic,  ik: {name: analytic, time_budget_s: 30}}
+executor: {name: process, workers: 2}

@@ -1,0 +1,398 @@
+"""Experiment files, `toolkit validate` / `toolkit run`, trials.csv, resume, executors, reports.
+
+The command line is exercised as a user meets it (``python -m toolkit`` in a subprocess): exit 2
+with one line naming the file and key, no traceback; a tiny golden run whose CSV is checked.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+
+# the documented columns of trials.csv (toolkit/runner.py), spelled out: this is the contract
+TIMINGS = ("cloud", "normals", "approach", "slicing", "triplets", "grasp_search", "ik", "planning", "execution", "total")
+COLUMNS = [
+    "object", "variant", "trial", "seed", "success", "failed_stage", "quality", "force_closure",
+    "ik_solver", "ik_success", "ik_error_m", "ik_iterations", "path_length", "lifted",
+    *[f"t_{s}_ms" for s in TIMINGS],
+    "slices_right", "slices_left", "triplets_right", "triplets_left", "pairs_tested", "fc_pairs", "ik_calls",
+    "n_points", "error", "cloud", "approach", "slicer", "sampler", "pairing", "metric", "ik",
+]
+
+
+def toolkit(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "toolkit", *args], cwd=cwd, capture_output=True, text=True, timeout=600
+    )
+
+
+def assert_clean_error(p: subprocess.CompletedProcess, *needles: str) -> None:
+    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
+    assert len(lines) == 1, p.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def write(path: Path, doc: dict) -> Path:
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def untimed(rows: list[dict[str, str]]) -> dict[tuple, dict[str, str]]:
+    return {(r["object"], r["variant"], r["trial"]): {k: v for k, v in r.items() if not k.startswith("t_")} for r in rows}
+
+
+GOLDEN = {
+    "name": "golden",
+    "objects": ["rugbyball", "wheel"],
+    "trials": 2,
+    "seed": 7,
+    "stages": "contacts",
+    "pipeline": {"metric": {"mu": 0.4, "threshold": 0.03}},
+    "variants": [
+        {"name": "random", "sampler": {"name": "random"}},
+        {"name": "cross", "sampler": {"name": "cross_slice"}},
+    ],
+    "executor": {"name": "serial"},
+}
+
+
+# ----------------------------------------------------------------------------- validation
+BASE = {"name": "bad", "objects": ["rugbyball"], "trials": 2, "stages": "contacts"}
+
+
+@pytest.mark.parametrize(
+    "patch, needles",
+    [
+        ({"trails": 3}, ["bad.yaml:trails", "unknown key", "trials"]),
+        ({"stages": "ik", "variants": [{"name": "a"}, {"name": "b"}, {"name": "c", "ik": {"name": "nope"}}]},
+         ["bad.yaml:variants[2].ik.name", "'nope'", "transpose", "analytic"]),
+        ({"variants": [{"name": "a", "sampler": {"name": "randm"}}]}, ["bad.yaml:variants[0].sampler.name", "cross_slice"]),
+        ({"trials": "thirty"}, ["bad.yaml:trials", "integer"]),
+        ({"pipeline": {"metric": {"mu": "high"}}}, ["bad.yaml:pipeline.metric.mu", "number"]),
+        ({"variants": [{"name": "a", "search": {"max_candidates": 0}}]}, ["bad.yaml:variants[0].search.max_candidates"]),
+        ({"objects": ["rugbyball", "no/such/part.stl"]}, ["bad.yaml:objects[1]", "no/such/part.stl", "rugbyball"]),
+        ({"objects": [{"path": "rugbyball", "scael": 2}]}, ["bad.yaml:objects[0].scael", "unknown key"]),
+        ({"variants": [{"name": "a"}, {"name": "b"}, {"name": "a"}]}, ["bad.yaml:variants[2].name", "duplicate", "'a'"]),
+        ({"variants": [{"name": "a", "ikk": {"name": "dls"}}]}, ["bad.yaml:variants[0].ikk", "unknown key", "ik"]),
+        ({"stages": "plan"}, ["bad.yaml:stages", "'plan'", "not available", "contacts, ik"]),
+        ({"stages": "execute"}, ["bad.yaml:stages", "'execute'", "not available"]),
+        ({"executor": {"name": "threads"}}, ["bad.yaml:executor.name", "serial", "process", "ray"]),
+        ({"grid": {"metric.mu": [0.3]}}, ["bad.yaml:grid.metric.mu", "pipeline.<block>.<parameter>"]),
+        ({"grid": {"pipeline.metric.mu": [0.3, "x"]}}, ["bad.yaml:grid[mu=x].metric.mu"]),
+    ],
+    ids=["unknown-key", "unknown-ik", "unknown-sampler", "wrong-type", "wrong-param-type", "out-of-range",
+         "missing-object-file", "object-unknown-key", "duplicate-variant", "variant-unknown-block", "stage-plan",
+         "stage-execute", "unknown-executor", "grid-key", "grid-value"],
+)
+def test_validate_rejects_with_one_line_naming_the_key(tmp_path, patch, needles):
+    exp = write(tmp_path / "bad.yaml", {**BASE, **patch})
+    assert_clean_error(toolkit("validate", str(exp), cwd=tmp_path), *needles)
+
+
+def test_run_rejects_before_running_anything(tmp_path):
+    exp = write(tmp_path / "bad.yaml", {**BASE, "stages": "ik", "variants": [{"name": "x", "ik": {"name": "nope"}}]})
+    assert_clean_error(toolkit("run", str(exp), cwd=tmp_path), "bad.yaml:variants[0].ik.name", "nope")
+    assert not (tmp_path / "results").exists()
+    assert_clean_error(toolkit("run", "missing.yaml", cwd=tmp_path), "missing.yaml", "no such")
+    (tmp_path / "broken.yaml").write_text("name: x\nobjects: [rugbyball\n")
+    assert_clean_error(toolkit("validate", "broken.yaml", cwd=tmp_path), "broken.yaml", "YAML")
+
+
+@pytest.mark.skipif(__import__("importlib").util.find_spec("ray") is not None, reason="ray is installed")
+def test_ray_without_ray_is_a_clear_error(tmp_path):
+    exp = write(tmp_path / "bad.yaml", {**BASE, "executor": {"name": "ray"}})
+    assert_clean_error(toolkit("validate", str(exp), cwd=tmp_path), "bad.yaml:executor", "pip install -e .[ray]")
+
+
+def test_validate_prints_the_size_of_the_run(tmp_path):
+    exp = write(tmp_path / "ok.yaml", {**GOLDEN, "objects": ["rugbyball", "wheel", "bunny"], "trials": 5})
+    p = toolkit("validate", str(exp), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1].startswith("ok.yaml: 3 objects x 2 variants x 5 trials = 30 trials")
+    assert not (tmp_path / "results").exists()
+
+
+def test_shipped_experiment_files_are_valid():
+    from toolkit.experiment import load_experiment
+    from toolkit.catalog import catalog_names
+
+    quick = load_experiment(REPO / "experiments" / "quick.yaml")
+    assert quick.n_trials <= 16 and quick.stages[-1] == "ik"
+    paper = load_experiment(REPO / "experiments" / "paper.yaml")
+    assert len(paper.objects) == 10 and paper.trials == 30
+    (v,) = paper.variants
+    cfg = v.config()
+    assert cfg["metric"]["mu"] == 0.4 and cfg["metric"]["threshold"] == 0.03 and cfg["ik"]["name"] == "transpose"
+    abl = load_experiment(REPO / "experiments" / "ablation.yaml")
+    assert {o.label for o in abl.objects} == set(catalog_names())
+    assert {v.config()["ik"]["name"] for v in abl.variants} == {"transpose", "dls", "pybullet", "lm", "analytic"}
+    assert abl.stages == ("contacts", "ik") and abl.executor.name == "process"
+
+
+# ----------------------------------------------------------------------------- model
+def test_grid_expands_into_named_variants(tmp_path):
+    from toolkit.experiment import build_experiment
+
+    raw = {**BASE, "stages": "ik", "grid": {"pipeline.metric.mu": [0.3, 0.6], "pipeline.ik.name": ["dls", "analytic"]}}
+    exp = build_experiment(raw, tmp_path / "g.yaml", check_objects=False)
+    assert [v.name for v in exp.variants] == ["mu=0.3,ik=dls", "mu=0.3,ik=analytic", "mu=0.6,ik=dls", "mu=0.6,ik=analytic"]
+    cfgs = {v.name: v.config() for v in exp.variants}
+    assert cfgs["mu=0.6,ik=dls"]["metric"]["mu"] == 0.6 and cfgs["mu=0.6,ik=dls"]["ik"]["name"] == "dls"
+    assert cfgs["mu=0.3,ik=analytic"]["metric"]["threshold"] == 0.03  # defaults filled in
+
+    raw["variants"] = [{"name": "rand", "sampler": "random"}, {"name": "cross"}]
+    raw["grid"] = {"pipeline.metric.mu": [0.3, 0.4]}
+    exp = build_experiment(raw, tmp_path / "g.yaml", check_objects=False)
+    assert [v.name for v in exp.variants] == ["rand,mu=0.3", "rand,mu=0.4", "cross,mu=0.3", "cross,mu=0.4"]
+    assert exp.variants[1].config()["sampler"]["name"] == "random"
+    assert exp.n_trials == 1 * 4 * 2
+
+
+def test_variant_blocks_override_the_pipeline(tmp_path):
+    from toolkit.experiment import build_experiment
+
+    raw = {**BASE, "stages": "ik", "pipeline": {"ik": {"name": "transpose", "max_iterations": 100}, "search": {"max_candidates": 3}},
+           "variants": [{"name": "t", "ik": {"time_budget_s": 0.5}}, {"name": "d", "ik": {"name": "dls"}},
+                        {"name": "s", "search": {"max_pairs_per_axis": 10}}]}
+    t, d, s = (v.config() for v in build_experiment(raw, tmp_path / "v.yaml", check_objects=False).variants)
+    assert t["ik"]["name"] == "transpose" and t["ik"]["max_iterations"] == 100 and t["ik"]["time_budget_s"] == 0.5
+    assert d["ik"]["name"] == "dls" and d["ik"]["max_iterations"] == 150  # another strategy: its own defaults
+    assert s["search"]["max_candidates"] == 3 and s["search"]["max_pairs_per_axis"] == 10
+
+
+def test_trial_seeds_are_shared_by_variants_and_stable(tmp_path):
+    from toolkit.experiment import build_experiment
+    from toolkit.runner import tasks_for
+
+    raw = {**GOLDEN, "objects": ["rugbyball", "wheel"]}
+    exp = build_experiment(raw, tmp_path / "s.yaml", check_objects=False)
+    tasks = tasks_for(exp)
+    by = {}
+    for t in tasks:
+        by.setdefault((t.obj.label, t.trial), set()).add(t.seed)
+    assert all(len(s) == 1 for s in by.values())  # the same seed in every variant
+    assert len({next(iter(s)) for s in by.values()}) == len(by)  # different across objects and trials
+    # objects added in front do not change the others' seeds
+    exp2 = build_experiment({**raw, "objects": ["bunny", "rugbyball", "wheel"]}, tmp_path / "s.yaml", check_objects=False)
+    assert exp2.trial_seed("wheel", 1) == exp.trial_seed("wheel", 1)
+    ss = np.random.SeedSequence(7, spawn_key=(__import__("zlib").crc32(b"wheel"), 1))
+    assert exp.trial_seed("wheel", 1) == int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+# ----------------------------------------------------------------------------- golden run
+@pytest.fixture(scope="module")
+def golden(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("golden")
+    write(d / "golden.yaml", GOLDEN)
+    p = toolkit("run", "golden.yaml", cwd=d)
+    assert p.returncode == 0, p.stderr  # every trial found a force-closure grasp
+    assert "Traceback" not in p.stderr
+    return d
+
+
+def test_golden_run_writes_the_documented_records(golden):
+    out = golden / "results" / "golden"  # output: default, relative to the current folder
+    with open(out / "trials.csv", newline="") as f:
+        assert next(csv.reader(f)) == COLUMNS
+    rows = read_rows(out / "trials.csv")
+    assert len(rows) == 2 * 2 * 2
+    assert {(r["object"], r["variant"], r["trial"]) for r in rows} == {
+        (o, v, str(t)) for o in ("rugbyball", "wheel") for v in ("random", "cross") for t in (0, 1)
+    }
+    seeds = {}
+    for r in rows:
+        seeds.setdefault((r["object"], r["trial"]), set()).add(r["seed"])
+        assert r["success"] == "true" and r["failed_stage"] == "" and r["error"] == ""
+        assert r["force_closure"] == "true" and float(r["quality"]) >= 0.03
+        assert r["ik_solver"] == "" and r["path_length"] == "" and r["lifted"] == ""
+        assert float(r["t_total_ms"]) > 0 and int(r["n_points"]) > 1000 and int(r["fc_pairs"]) >= 1
+        assert r["sampler"] == {"random": "random", "cross": "cross_slice"}[r["variant"]]
+        assert r["metric"] == "ferrari_canny" and r["approach"] == "closest_to_v"
+    assert all(len(s) == 1 for s in seeds.values())
+
+    summary = read_rows(out / "summary.csv")
+    assert [(r["object"], r["variant"]) for r in summary] == [
+        (o, v) for v in ("random", "cross") for o in ("rugbyball", "wheel", "all objects")
+    ]
+    for r in summary:
+        assert r["fc_pct"] == "100.0" and r["ik_pct"] == "" and r["path_pct"] == "" and r["lift_pct"] == ""
+        assert r["trials"] == ("4" if r["object"] == "all objects" else "2")
+        assert float(r["t_total_ms_mean"]) > 0 and float(r["t_grasp_search_ms_median"]) > 0
+    for name in ("funnel.png", "stage_times.png", "quality.png"):
+        assert (out / name).stat().st_size > 5000
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (out / "ik_times.png").exists()  # no IK in a contacts run
+    md = (out / "report.md").read_text()
+    assert "![funnel](funnel.png)" in md and "| **all objects** | random |" in md
+    tex = (out / "tables.tex").read_text()
+    assert "\\toprule" in tex and "\\bottomrule" in tex and "All objects" in tex
+    resolved = yaml.safe_load((out / "config.resolved.yaml").read_text())
+    assert [v["name"] for v in resolved["variants"]] == ["random", "cross"]
+    assert resolved["variants"][0]["pipeline"]["metric"]["cone_edges"] == 8  # defaults written out
+
+
+def test_resume_runs_only_what_is_missing(golden):
+    out = golden / "results" / "golden"
+    before = (out / "trials.csv").read_bytes()
+    full = untimed(read_rows(out / "trials.csv"))
+    p = toolkit("run", "golden.yaml", cwd=golden)
+    assert p.returncode == 0, p.stderr
+    assert (out / "trials.csv").read_bytes() == before  # nothing ran again
+
+    lines = before.decode().splitlines(keepends=True)
+    gone = next(csv.DictReader([lines[0], lines[3]]))
+    (out / "trials.csv").write_text("".join(lines[:3] + lines[4:]))
+    p = toolkit("run", "golden.yaml", cwd=golden)
+    assert p.returncode == 0, p.stderr
+    rows = read_rows(out / "trials.csv")
+    assert len(rows) == 8
+    assert untimed(rows[-1:]) == untimed([gone])  # exactly that trial, with the same outcome
+
+    # a row cut short (the run was killed mid-write) is dropped and run again
+    data = (out / "trials.csv").read_bytes()
+    (out / "trials.csv").write_bytes(data[: len(data) - 40])
+    p = toolkit("run", "golden.yaml", cwd=golden)
+    assert p.returncode == 0, p.stderr
+    rows = read_rows(out / "trials.csv")
+    assert len(rows) == 8 and all(len(r) == len(COLUMNS) and None not in r.values() for r in rows)
+    assert untimed(rows) == full
+
+
+def test_resume_refuses_a_changed_variant(golden, tmp_path):
+    exp = {**GOLDEN, "output": str(golden / "results" / "golden"),
+           "variants": [{"name": "random", "sampler": {"name": "random", "nmax": 50}}, GOLDEN["variants"][1]]}
+    write(tmp_path / "changed.yaml", exp)
+    assert_clean_error(toolkit("run", "changed.yaml", cwd=tmp_path), "variant 'random' changed", "sampler.nmax")
+
+
+# ----------------------------------------------------------------------------- crashes
+def test_a_trial_that_raises_is_recorded_and_the_run_goes_on(tmp_path):
+    import trimesh
+
+    # a mesh that loads (4 vertices, 2 faces, 0.5 m across) but is flat: its cloud cannot be searched
+    trimesh.Trimesh([[0, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0], [0, 0.5, 0]], [[0, 1, 2], [0, 2, 3]]).export(tmp_path / "sheet.obj")
+    write(tmp_path / "crash.yaml", {**BASE, "name": "crash", "objects": ["sheet.obj", "rugbyball"], "executor": "serial"})
+    p = toolkit("run", "crash.yaml", cwd=tmp_path)
+    assert p.returncode == 1, p.stderr  # some trials failed: a result, not an error
+    assert "Traceback" not in p.stderr and "2 crashed" in p.stdout
+    rows = read_rows(tmp_path / "results" / "crash" / "trials.csv")
+    assert len(rows) == 4
+    for r in rows:
+        if r["object"] == "sheet":
+            assert r["failed_stage"] == "crash" and r["success"] == "false" and "flat" in r["error"]
+        else:
+            assert r["success"] == "true" and r["error"] == ""
+    md = (tmp_path / "results" / "crash" / "report.md").read_text()
+    assert "## Crashed trials" in md and "2 crashed" in md
+
+
+def test_an_exception_inside_run_query_becomes_a_crash_row(tmp_path, monkeypatch):
+    import toolkit.pipeline
+    from toolkit.runner import run
+
+    real = toolkit.pipeline.run_query
+
+    def flaky(obj, pipeline, seed, stages):
+        if seed == calls["bad"]:
+            raise RuntimeError("simulated solver bug")
+        return real(obj, pipeline, seed=seed, stages=stages)
+
+    from toolkit.experiment import load_experiment
+    from toolkit.runner import run_experiment
+
+    path = write(tmp_path / "f.yaml", {**BASE, "name": "flaky", "trials": 3, "output": str(tmp_path / "out")})
+    exp = load_experiment(path)
+    calls = {"bad": exp.trial_seed("rugbyball", 1)}
+    monkeypatch.setattr(toolkit.pipeline, "run_query", flaky)
+    outcome = run(exp, progress=False, report=False)
+    rows = read_rows(tmp_path / "out" / "trials.csv")
+    assert [r["failed_stage"] for r in rows] == ["", "crash", ""]
+    assert rows[1]["error"] == "RuntimeError: simulated solver bug"
+    assert outcome.n_crashed == 1 and outcome.n_success == 2 and not outcome.all_succeeded
+    # the Python API: resumes (nothing to run), writes the report, returns the output folder
+    assert run_experiment(path, progress=False) == tmp_path / "out"
+    assert len(read_rows(tmp_path / "out" / "trials.csv")) == 3 and (tmp_path / "out" / "report.md").exists()
+
+
+def test_point_cloud_objects_need_stages_contacts(tmp_path):
+    from toolkit.errors import ConfigError
+    from toolkit.experiment import build_experiment
+
+    u = np.random.default_rng(0).normal(size=(3000, 3))
+    np.save(tmp_path / "ball.npy", 0.15 * u / np.linalg.norm(u, axis=1, keepdims=True))
+    raw = {**BASE, "objects": ["ball.npy"]}
+    assert build_experiment(raw, tmp_path / "c.yaml").objects[0].label == "ball"
+    with pytest.raises(ConfigError, match=r"c.yaml:objects\[0\]: 'ball.npy' is a point cloud; stage ik needs a mesh"):
+        build_experiment({**raw, "stages": "ik"}, tmp_path / "c.yaml")
+
+
+# ----------------------------------------------------------------------------- executors
+def test_serial_and_process_executors_give_the_same_rows(tmp_path):
+    doc = {**GOLDEN, "name": "ex", "objects": ["rugbyball", "football"], "trials": 2}
+    write(tmp_path / "serial.yaml", {**doc, "output": "serial"})
+    write(tmp_path / "process.yaml", {**doc, "output": "process", "executor": {"name": "process", "workers": 2}})
+    for name in ("serial", "process"):
+        p = toolkit("run", f"{name}.yaml", "--no-progress", cwd=tmp_path)
+        assert p.returncode == 0, p.stderr
+    a, b = read_rows(tmp_path / "serial" / "trials.csv"), read_rows(tmp_path / "process" / "trials.csv")
+    assert len(a) == len(b) == 8
+    assert untimed(a) == untimed(b)
+
+
+def test_ctrl_c_leaves_whole_rows_and_the_run_resumes(tmp_path):
+    write(tmp_path / "long.yaml", {**BASE, "name": "long", "trials": 60, "executor": {"name": "process", "workers": 2}})
+    csv_path = tmp_path / "results" / "long" / "trials.csv"
+    p = subprocess.Popen([sys.executable, "-m", "toolkit", "run", "long.yaml"], cwd=tmp_path, text=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    t0 = time.time()
+    while time.time() - t0 < 120 and not (csv_path.exists() and csv_path.read_text().count("\n") >= 4):
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGINT)  # as a terminal's Ctrl-C does: the whole process group
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and "Traceback" not in err and "resume" in err, err
+    rows = read_rows(csv_path)
+    assert 3 <= len(rows) < 60 and all(None not in r.values() and r["success"] in ("true", "false") for r in rows)
+    done = {(r["trial"]) for r in rows}
+    p = toolkit("run", "long.yaml", "--executor", "serial", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    rows2 = read_rows(csv_path)
+    assert len(rows2) == 60 and len({r["trial"] for r in rows2}) == 60 and done <= {r["trial"] for r in rows2}
+
+
+# ----------------------------------------------------------------------------- end to end
+@pytest.mark.slow
+@pytest.mark.ci
+def test_quick_experiment_end_to_end(tmp_path):
+    """experiments/quick.yaml as shipped: IK stage, process executor, report with the IK plot."""
+    p = toolkit("run", str(REPO / "experiments" / "quick.yaml"), cwd=tmp_path)
+    assert p.returncode in (0, 1), p.stderr
+    out = tmp_path / "results" / "quick"
+    rows = read_rows(out / "trials.csv")
+    assert len(rows) == 12 and not any(r["failed_stage"] == "crash" for r in rows)
+    for r in rows:
+        if r["failed_stage"] not in ("cloud", "approach", "slicing", "triplets", "force_closure"):
+            assert r["ik_solver"] == r["ik"] and int(r["ik_calls"]) >= 1 and float(r["ik_error_m"]) >= 0
+    for name in ("summary.csv", "report.md", "tables.tex", "funnel.png", "stage_times.png", "ik_times.png", "quality.png"):
+        assert (out / name).exists(), name
+    summary = read_rows(out / "summary.csv")
+    assert {r["variant"] for r in summary} == {"analytic", "lm"}
+    assert all(r["ik_pct"] != "" for r in summary if r["fc_grasps"] != "0")

@@ -1,0 +1,510 @@
+"""Reports of a run, from ``trials.csv`` alone (records first, pictures from records).
+
+``write_report(folder)`` writes, next to ``trials.csv``:
+
+* ``summary.csv``: one row per object and variant, plus an ``all objects`` row per variant,
+  in the form of the paper's Tables I-III: trials, crashed, FC grasp % (force closure found:
+  ``failed_stage`` not in cloud/approach/slicing/triplets/force_closure and not a crash),
+  IK % (of the FC trials; empty when IK did not run), path % and lift % (empty in this
+  version), mean quality, and mean and median of each stage time. A stage's time statistics
+  are over the trials that ran that stage (time > 0); ``t_contacts_ms`` is the contact search
+  (cloud + normals + approach + slicing + triplets + grasp_search) and ``t_total_ms`` the query.
+* ``funnel.png``, ``stage_times.png``, ``ik_times.png`` (when IK ran), ``quality.png``;
+* ``report.md`` (description, tables, figures) and ``tables.tex`` (booktabs).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from statistics import mean, median
+from typing import Any
+
+from .errors import InputError
+
+FC_FAILURES = ("cloud", "approach", "slicing", "triplets", "force_closure", "crash")
+CONTACT_STAGES = ("cloud", "normals", "approach", "slicing", "triplets", "grasp_search")
+TIME_STAGES = CONTACT_STAGES + ("contacts", "ik", "planning", "execution", "total")
+ALL = "all objects"
+STRATEGY_COLUMNS = ("cloud", "approach", "slicer", "sampler", "pairing", "metric", "ik")
+SUMMARY_COLUMNS = (
+    "object", "variant", "trials", "crashed", "fc_grasps", "fc_pct", "ik_trials", "ik_success", "ik_pct",
+    "path_pct", "lift_pct", "quality_mean",
+    *[f"t_{s}_ms_{st}" for s in TIME_STAGES for st in ("mean", "median")],
+)
+STAGE_LABELS = {
+    "cloud": "cloud", "normals": "normals", "approach": "approach axis", "slicing": "slicing",
+    "triplets": "triplets", "grasp_search": "force-closure search", "ik": "IK", "planning": "planning",
+    "execution": "execution", "other": "other (robot set-up, bookkeeping)",
+}
+
+
+# ----------------------------------------------------------------------------- records
+@dataclass(frozen=True)
+class Trial:
+    """One row of trials.csv, typed."""
+
+    object: str
+    variant: str
+    trial: int
+    success: bool
+    failed_stage: str
+    quality: float | None
+    ik_ran: bool
+    ik_success: bool | None
+    path_length: float | None
+    lifted: bool | None
+    times: dict[str, float]  # stage -> ms ("contacts" derived)
+    strategies: dict[str, str]
+    error: str
+
+    @property
+    def fc(self) -> bool:
+        return self.failed_stage not in FC_FAILURES
+
+    @property
+    def crashed(self) -> bool:
+        return self.failed_stage == "crash"
+
+
+def _num(s: str | None) -> float | None:
+    if s is None or s == "":
+        return None
+    try:
+        v = float(s)
+    except ValueError:
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _bool(s: str | None) -> bool | None:
+    return None if s in (None, "") else s.strip().lower() == "true"
+
+
+def read_trials(path: Path) -> list[Trial]:
+    """The rows of a trials.csv (first row per object/variant/trial)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file (run the experiment first)")
+    out, seen = [], set()
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            key = (r.get("object"), r.get("variant"), r.get("trial"))
+            if key in seen or None in key:
+                continue
+            seen.add(key)
+            times = {s: _num(r.get(f"t_{s}_ms")) or 0.0 for s in TIME_STAGES if s != "contacts"}
+            times["contacts"] = sum(times[s] for s in CONTACT_STAGES)
+            ik_calls = _num(r.get("ik_calls")) or 0
+            out.append(Trial(
+                r["object"], r["variant"], int(r["trial"]), _bool(r.get("success")) or False, r.get("failed_stage") or "",
+                _num(r.get("quality")), ik_calls > 0 or bool(r.get("ik_solver")), _bool(r.get("ik_success")),
+                _num(r.get("path_length")), _bool(r.get("lifted")), times,
+                {c: r.get(c, "") for c in STRATEGY_COLUMNS}, r.get("error", ""),
+            ))
+    return out
+
+
+def _ordered(values: Iterable[str]) -> list[str]:
+    return list(dict.fromkeys(values))
+
+
+def summarise(trials: list[Trial]) -> list[dict[str, Any]]:
+    """summary.csv rows (numbers, None for not available), in the order of ``trials``."""
+    variants = _ordered(t.variant for t in trials)
+    objects = _ordered(t.object for t in trials)
+    rows = []
+    for v in variants:
+        for o in objects + [ALL]:
+            group = [t for t in trials if t.variant == v and (o == ALL or t.object == o)]
+            if group:
+                rows.append(_summary_row(o, v, group))
+    return rows
+
+
+def _pct(k: int, n: int) -> float | None:
+    return 100.0 * k / n if n else None
+
+
+def _summary_row(obj: str, variant: str, g: list[Trial]) -> dict[str, Any]:
+    fc = [t for t in g if t.fc]
+    ik_ran = [t for t in fc if t.ik_ran]
+    ik_ok = sum(bool(t.ik_success) for t in ik_ran)
+    plan = [t for t in g if t.path_length is not None]
+    lift = [t for t in g if t.lifted is not None]
+    q = [t.quality for t in g if t.quality is not None]
+    row: dict[str, Any] = {
+        "object": obj, "variant": variant, "trials": len(g), "crashed": sum(t.crashed for t in g),
+        "fc_grasps": len(fc), "fc_pct": _pct(len(fc), len(g)),
+        "ik_trials": len(ik_ran) if ik_ran else None, "ik_success": ik_ok if ik_ran else None,
+        "ik_pct": _pct(ik_ok, len(fc)) if ik_ran else None,
+        "path_pct": _pct(len(plan), len(fc)) if plan else None,
+        "lift_pct": _pct(sum(bool(t.lifted) for t in lift), len(fc)) if lift else None,
+        "quality_mean": mean(q) if q else None,
+    }
+    ran = [t for t in g if not t.crashed]
+    for s in TIME_STAGES:
+        vals = [t.times[s] for t in ran if t.times[s] > 0]
+        row[f"t_{s}_ms_mean"] = mean(vals) if vals else None
+        row[f"t_{s}_ms_median"] = median(vals) if vals else None
+    return row
+
+
+def _fmt(v: Any, digits: int = 1) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.{digits}f}" if abs(v) >= 1e-3 or v == 0 else f"{v:.3g}"
+    return str(v)
+
+
+def write_summary(rows: list[dict[str, Any]], path: Path) -> Path:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(SUMMARY_COLUMNS)
+        for r in rows:
+            w.writerow([_fmt(r[c], 4 if c == "quality_mean" else 1 if c.endswith("pct") else 3) for c in SUMMARY_COLUMNS])
+    return path
+
+
+# ----------------------------------------------------------------------------- figures
+def _figure(w: float, h: float):
+    from matplotlib.figure import Figure  # no pyplot: no global state, no display (Agg on savefig)
+
+    return Figure(figsize=(w, h), dpi=110, layout="constrained")
+
+
+def _colors(n: int) -> list:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
+def plot_funnel(trials: list[Trial], path: Path) -> Path:
+    """Per object (and all objects): % of trials with a force-closure grasp (light) and with
+    force closure and IK (solid), one bar per variant."""
+    from matplotlib.patches import Patch
+
+    variants = _ordered(t.variant for t in trials)
+    objects = _ordered(t.object for t in trials) + [ALL]
+    any_ik = any(t.ik_ran for t in trials)
+    cols = _colors(len(variants))
+    n_v = len(variants)
+    fig = _figure(min(max(7.0, 2.5 + 0.17 * len(objects) * (n_v + 1)), 16.0), 4.8)
+    ax = fig.add_subplot()
+    width = 0.8 / n_v
+    for j, v in enumerate(variants):
+        fcp, ikp = [], []
+        for o in objects:
+            g = [t for t in trials if t.variant == v and (o == ALL or t.object == o)]
+            n = len(g) or 1
+            fcp.append(100.0 * sum(t.fc for t in g) / n)
+            ikp.append(100.0 * sum(t.fc and bool(t.ik_success) for t in g) / n)
+        xs = [i + (j - (n_v - 1) / 2) * width for i in range(len(objects))]
+        ax.bar(xs, fcp, width * 0.92, color=cols[j], alpha=0.35, edgecolor=cols[j], linewidth=0.8)
+        if any_ik:
+            ax.bar(xs, ikp, width * 0.92, color=cols[j])
+    ax.set_xticks(range(len(objects)))
+    ax.set_xticklabels(objects, rotation=30, ha="right")
+    for lab in ax.get_xticklabels():
+        if lab.get_text() == ALL:
+            lab.set_fontweight("bold")
+    ax.axvline(len(objects) - 1.5, color="0.6", lw=0.8, ls="--")
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("% of trials")
+    ax.set_title("Success funnel per object and variant")
+    ax.grid(axis="y", alpha=0.3)
+    handles = [Patch(color=c, label=v) for c, v in zip(cols, variants)]
+    handles += [Patch(facecolor="0.5", alpha=0.35, label="light: force closure")]
+    if any_ik:
+        handles += [Patch(facecolor="0.3", label="solid: force closure\n+ IK solved")]
+    fig.legend(handles=handles, loc="outside right upper", title="variant", fontsize=8, title_fontsize=9)
+    fig.savefig(path)
+    return path
+
+
+def plot_stage_times(trials: list[Trial], path: Path) -> Path:
+    """Mean time per trial and stage, stacked, one bar per variant (all objects, crashes left out).
+    ``other`` is the query total minus its stages (robot world set-up, bookkeeping)."""
+    variants = _ordered(t.variant for t in trials)
+    stages = ["cloud", "normals", "approach", "slicing", "triplets", "grasp_search", "ik", "planning", "execution"]
+    means: dict[str, list[float]] = {s: [] for s in stages + ["other"]}
+    totals = []
+    for v in variants:
+        g = [t for t in trials if t.variant == v and not t.crashed] or []
+        n = len(g) or 1
+        tot = sum(t.times["total"] for t in g) / n
+        acc = 0.0
+        for s in stages:
+            m = sum(t.times[s] for t in g) / n
+            means[s].append(m)
+            acc += m
+        means["other"].append(max(tot - acc, 0.0))
+        totals.append(tot)
+    shown = [s for s in stages + ["other"] if any(x > 0 for x in means[s])]
+    unit, div = ("s", 1e3) if max(totals or [0]) > 5e3 else ("ms", 1.0)
+    cols = _colors(len(shown))
+    fig = _figure(9.0, 1.6 + 0.45 * len(variants))
+    ax = fig.add_subplot()
+    left = [0.0] * len(variants)
+    for c, s in zip(cols, shown):
+        vals = [x / div for x in means[s]]
+        ax.barh(range(len(variants)), vals, left=left, color=c, label=STAGE_LABELS[s], height=0.6)
+        left = [a + b for a, b in zip(left, vals)]
+    for i, tot in enumerate(totals):
+        ax.text(left[i], i, f"  {_nice(tot / div)} {unit}", va="center", fontsize=8)
+    ax.set_yticks(range(len(variants)))
+    ax.set_yticklabels(variants)
+    ax.invert_yaxis()
+    ax.set_xlabel(f"mean time per trial ({unit})")
+    ax.set_xlim(0, max(left or [1]) * 1.18 or 1)
+    ax.set_title("Where the time goes (all objects, mean per trial)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.legend(loc="outside lower center", ncol=min(len(shown), 5), fontsize=8)
+    fig.savefig(path)
+    return path
+
+
+def plot_ik_times(trials: list[Trial], path: Path) -> Path | None:
+    """Distribution of t_ik_ms per IK solver among trials that reached IK (log scale)."""
+    solvers = _ordered(t.strategies.get("ik") or "?" for t in trials if t.ik_ran)
+    if not solvers:
+        return None
+    import numpy as np
+
+    data, labels = [], []
+    for s in solvers:
+        g = [t for t in trials if t.ik_ran and (t.strategies.get("ik") or "?") == s]
+        data.append([max(t.times["ik"], 1e-3) for t in g])
+        ok = sum(bool(t.ik_success) for t in g)
+        labels.append(f"{s}\nn={len(g)}, solved {100.0 * ok / len(g):.0f}%")
+    fig = _figure(max(5.0, 1.3 * len(solvers) + 1.5), 4.4)
+    ax = fig.add_subplot()
+    ax.boxplot(data, showfliers=False, widths=0.5)
+    rng = np.random.default_rng(0)
+    cols = _colors(len(solvers))
+    for i, (d, c) in enumerate(zip(data, cols), start=1):
+        ax.scatter(i + rng.uniform(-0.15, 0.15, len(d)), d, s=9, color=c, alpha=0.6, zorder=3, linewidths=0)
+    ax.set_xticks(range(1, len(solvers) + 1))
+    ax.set_xticklabels(labels, fontsize=8)
+    ax.set_yscale("log")
+    _plain_log_ticks(ax, [x for d in data for x in d])
+    ax.set_ylabel("IK time per trial (ms, log scale)")
+    ax.set_xlabel("IK solver (trials whose search reached IK)")
+    ax.set_title("IK time per solver: all candidates of a trial")
+    ax.grid(axis="y", which="both", alpha=0.3)
+    fig.savefig(path)
+    return path
+
+
+def _nice(x: float) -> str:
+    return f"{x:.0f}" if x >= 100 else f"{x:.1f}" if x >= 10 else f"{x:.2f}"
+
+
+def _plain_log_ticks(ax, values: list[float]) -> None:
+    """Log axis with plain numbers (20, 50, 100) instead of 2x10^1; minor labels on short ranges."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    fmt = FuncFormatter(lambda v, _: f"{v:g}")
+    ax.yaxis.set_major_formatter(fmt)
+    if values and max(values) / max(min(values), 1e-9) < 30:
+        ax.yaxis.set_minor_formatter(fmt)
+    else:
+        ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def plot_quality(trials: list[Trial], path: Path) -> Path:
+    """Histogram of the grasp quality per variant (trials with a grasp)."""
+    import numpy as np
+
+    variants = _ordered(t.variant for t in trials)
+    metric = _ordered(t.strategies.get("metric") or "quality" for t in trials)
+    q_all = [t.quality for t in trials if t.quality is not None]
+    lo, hi = (min(q_all), max(q_all)) if q_all else (0.0, 1.0)
+    if hi <= lo:
+        hi = lo + 1e-3
+    bins = np.linspace(lo, hi, 21)
+    cols = _colors(len(variants))
+    fig = _figure(7.0, 0.6 + 1.3 * len(variants))
+    axes = fig.subplots(len(variants), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, v, c in zip(axes, variants, cols):
+        q = [t.quality for t in trials if t.variant == v and t.quality is not None]
+        if q:
+            ax.hist(q, bins=bins, color=c, alpha=0.85)
+            ax.axvline(float(np.median(q)), color="k", lw=1, ls="--")
+        else:
+            ax.text(0.5, 0.5, "no grasp found", transform=ax.transAxes, ha="center", va="center", color="0.4")
+        n = sum(t.variant == v for t in trials)
+        ax.set_ylabel("trials", fontsize=8)
+        ax.text(0.99, 0.9, f"{v}  ({len(q)} grasps / {n} trials)", transform=ax.transAxes, ha="right", va="top", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel(f"grasp quality ({', '.join(metric)} epsilon; dashed: median)")
+    axes[0].set_title("Quality of the grasps found, per variant")
+    fig.savefig(path)
+    return path
+
+
+# ----------------------------------------------------------------------------- documents
+def _md_table(rows: list[dict[str, Any]], ik: bool) -> str:
+    head = ["object", "variant", "trials", "crashed", "FC %", "IK % of FC", "path %", "lift %",
+            "quality (mean)", "contacts ms (mean)", "IK ms (median)", "total ms (mean)"]
+    if not ik:
+        head.remove("IK % of FC")
+        head.remove("IK ms (median)")
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" if i < 2 else "---:" for i in range(len(head))) + "|"]
+    for r in rows:
+        cells = [r["object"] if r["object"] != ALL else f"**{ALL}**", r["variant"], str(r["trials"]), str(r["crashed"]),
+                 _fmt(r["fc_pct"]), _fmt(r["ik_pct"]), _fmt(r["path_pct"]), _fmt(r["lift_pct"]),
+                 _fmt(r["quality_mean"], 4), _fmt(r["t_contacts_ms_mean"]), _fmt(r["t_ik_ms_median"]), _fmt(r["t_total_ms_mean"])]
+        if not ik:
+            del cells[10]
+            del cells[5]
+        lines.append("| " + " | ".join(c if c != "" else "–" for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def _tex(s: str) -> str:
+    rep = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+           "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+    return "".join(rep.get(ch, ch) for ch in s)
+
+
+def _tex_table(rows: list[dict[str, Any]], caption: str, label: str, first: str, ik: bool) -> str:
+    cols = [first, "Trials", "FC (\\%)"] + (["IK (\\%)"] if ik else []) + ["Path (\\%)", "Lift (\\%)",
+            "$Q$ (mean)", "$t_\\mathrm{contacts}$ (ms)"] + (["$t_\\mathrm{IK}$ (ms)"] if ik else []) + ["$t_\\mathrm{total}$ (ms)"]
+    out = ["\\begin{table}[t]", "\\centering", f"\\caption{{{caption}}}", f"\\label{{{label}}}",
+           "\\begin{tabular}{l" + "r" * (len(cols) - 1) + "}", "\\toprule", " & ".join(cols) + " \\\\", "\\midrule"]
+    for r in rows:
+        name = r["object"] if first == "Object" else r["variant"]
+        if r["object"] == ALL and first == "Object":
+            out.append("\\midrule")
+            name = "All objects"
+        cells = [_tex(name), str(r["trials"]), _fmt(r["fc_pct"])] + ([_fmt(r["ik_pct"])] if ik else []) + [
+            _fmt(r["path_pct"]), _fmt(r["lift_pct"]), _fmt(r["quality_mean"], 4), _fmt(r["t_contacts_ms_mean"])
+        ] + ([_fmt(r["t_ik_ms_median"])] if ik else []) + [_fmt(r["t_total_ms_mean"])]
+        out.append(" & ".join(c if c else "--" for c in cells) + " \\\\")
+    out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
+    return "\n".join(out)
+
+
+def _label_id(s: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9]+", "-", s).strip("-") or "x"
+
+
+def write_tables_tex(rows: list[dict[str, Any]], path: Path, name: str) -> Path:
+    ik = any(r["ik_pct"] is not None for r in rows)
+    variants = _ordered(r["variant"] for r in rows)
+    note = ("FC: trials with a force-closure grasp; IK: of those, the ones whose whole-system IK was solved; "
+            "times: mean over the trials that ran the stage (IK: median).")
+    parts = ["% Generated by toolkit.report from trials.csv; needs \\usepackage{booktabs}.", ""]
+    overall = [r for r in rows if r["object"] == ALL]
+    parts.append(_tex_table(overall, f"{_tex(name)}: every variant over all objects. {note}",
+                            f"tab:{_label_id(name)}-variants", "Variant", ik))
+    for k, v in enumerate(variants):
+        sub = [r for r in rows if r["variant"] == v]
+        parts.append(_tex_table(sub, f"{_tex(name)}, variant {_tex(v)}: results per object. {note}",
+                                f"tab:{_label_id(name)}-{_label_id(v)}", "Object", ik))
+    path.write_text("\n".join(parts))
+    return path
+
+
+def write_report_md(trials: list[Trial], rows: list[dict[str, Any]], pngs: dict[str, Path | None], folder: Path) -> Path:
+    variants = _ordered(t.variant for t in trials)
+    objects = _ordered(t.object for t in trials)
+    per = {}
+    for t in trials:
+        per[(t.object, t.variant)] = per.get((t.object, t.variant), 0) + 1
+    n_lo, n_hi = min(per.values()), max(per.values())
+    ik = any(r["ik_pct"] is not None for r in rows)
+    crashed = [t for t in trials if t.crashed]
+    lines = [
+        f"# Experiment `{folder.name}`",
+        "",
+        f"From `trials.csv`: {len(trials)} trials = {len(objects)} objects x {len(variants)} variants x "
+        + (f"{n_lo} trials" if n_lo == n_hi else f"{n_lo}-{n_hi} trials (the run is not complete)")
+        + f"; {sum(t.success for t in trials)} succeeded, {len(crashed)} crashed."
+        + (" Stages: contact search and whole-system IK." if ik else " Stage: contact search."),
+        "The full configuration of every variant is in [config.resolved.yaml](config.resolved.yaml).",
+        "",
+        f"**Objects:** {', '.join(objects)}.",
+        "",
+        "**Variants** (strategy per family):",
+        "",
+        "| variant | cloud | approach | slicer | sampler | pairing | metric | ik |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for v in variants:
+        s = next(t.strategies for t in trials if t.variant == v)
+        lines.append(f"| {v} | " + " | ".join(s.get(c) or "–" for c in STRATEGY_COLUMNS) + " |")
+    lines += [
+        "",
+        "## Summary",
+        "",
+        "FC %: trials with a force-closure grasp. IK % of FC: of those, the trials in which some candidate's "
+        "IK was solved (PyBullet forward kinematics within 5 mm, no collision). Path and lift: not in this "
+        "version. Times in ms: contact search (cloud to force-closure search) mean, IK median, whole query mean, "
+        "each over the trials that ran the stage. All rows are in `summary.csv`, LaTeX in `tables.tex`.",
+        "",
+        _md_table([r for r in rows if r["object"] == ALL], ik),
+        "",
+        "### Per object",
+        "",
+        _md_table([r for r in rows if r["object"] != ALL], ik),
+        "",
+        "## Figures",
+        "",
+    ]
+    desc = {
+        "funnel": "Success funnel per object and variant: light bars are the trials with a force-closure grasp"
+        + (", solid bars those where IK was also solved." if ik else "."),
+        "stage_times": "Mean time per trial by stage (stacked), all objects; 'other' is the rest of the query "
+        "(robot world set-up, bookkeeping).",
+        "ik_times": "IK time per trial for each solver, among the trials whose search reached IK (log scale; "
+        "a trial tries up to search.max_candidates candidates).",
+        "quality": "Quality of the grasps found, per variant (dashed: median).",
+    }
+    for k, p in pngs.items():
+        if p is not None:
+            lines += [f"### {k.replace('_', ' ')}", "", desc[k], "", f"![{k}]({p.name})", ""]
+    if crashed:
+        lines += ["## Crashed trials", "", "| object | variant | trial | error |", "|---|---|---:|---|"]
+        for t in crashed[:20]:
+            lines.append(f"| {t.object} | {t.variant} | {t.trial} | {t.error.replace('|', '/')} |")
+        if len(crashed) > 20:
+            lines.append(f"| ... | | | {len(crashed) - 20} more in trials.csv |")
+        lines.append("")
+    path = folder / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def write_report(folder: str | Path, objects: list[str] | None = None, variants: list[str] | None = None) -> Path:
+    """summary.csv, plots, report.md and tables.tex from ``folder/trials.csv``; returns report.md.
+
+    ``objects``/``variants`` give the order of rows and bars (the experiment's); otherwise the
+    order of first appearance in the CSV, which for parallel runs is the order trials ended."""
+    folder = Path(folder)
+    trials = read_trials(folder / "trials.csv")
+    if not trials:
+        raise InputError(f"{folder / 'trials.csv'}: no trials yet")
+    rank_o = {o: i for i, o in enumerate(objects or [])}
+    rank_v = {v: i for i, v in enumerate(variants or [])}
+    trials.sort(key=lambda t: (rank_v.get(t.variant, len(rank_v)), rank_o.get(t.object, len(rank_o)), t.trial))
+    rows = summarise(trials)
+    write_summary(rows, folder / "summary.csv")
+    pngs = {
+        "funnel": plot_funnel(trials, folder / "funnel.png"),
+        "stage_times": plot_stage_times(trials, folder / "stage_times.png"),
+        "ik_times": plot_ik_times(trials, folder / "ik_times.png"),
+        "quality": plot_quality(trials, folder / "quality.png"),
+    }
+    if pngs["ik_times"] is None and (folder / "ik_times.png").exists():
+        (folder / "ik_times.png").unlink()  # a stale picture of an earlier run
+    write_tables_tex(rows, folder / "tables.tex", folder.name)
+    return write_report_md(trials, rows, pngs, folder)

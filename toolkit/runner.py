@@ -1,0 +1,597 @@
+"""Running an experiment: trials on an executor, one CSV row per trial as it ends, resume.
+
+``run_experiment(path) -> Path`` (the output folder) is ``toolkit run`` without the exit code;
+:func:`run` returns a :class:`RunOutcome` with the counts the command line needs.
+
+Output folder (``results/<name>/`` unless the file says ``output:``):
+
+* ``trials.csv``: one row per trial, appended (flushed and fsync'ed) as each trial ends, with
+  the columns of :data:`COLUMNS`::
+
+      object, variant, trial, seed          which trial (seed: the run_query seed)
+      success, failed_stage                 failed_stage: a GraspResult stage, or "crash" when the
+                                            trial raised (the message is in ``error``)
+      quality, force_closure                the grasp's metric value and verdict (empty: no grasp)
+      ik_solver, ik_success, ik_error_m,    the IK record (empty when stage ik was not run or no
+      ik_iterations                         candidate reached it); ik_error_m in metres
+      path_length, lifted                   planning / execution: empty in this version
+      t_<stage>_ms                          every entry of timings_ms (milliseconds)
+      slices_right ... ik_calls             every count of the result
+      n_points, error                       searched cloud size; exception text of a crashed trial
+      cloud, approach, slicer, sampler,     the variant's strategy names
+      pairing, metric, ik
+
+  Booleans are ``true``/``false``; a missing value is an empty field.
+* ``config.resolved.yaml``: the experiment with every variant's full pipeline (all defaults).
+* ``summary.csv``, ``*.png``, ``report.md``, ``tables.tex``: written by :mod:`toolkit.report`
+  from ``trials.csv`` alone.
+
+Resume: a trial whose (object, variant, trial) is already in ``trials.csv`` is kept and not run
+again (crashed trials included: delete their rows to run them again). A row cut short by a kill
+is removed when the file is opened again. A variant whose pipeline, or an experiment whose seed
+or stages, differ from ``config.resolved.yaml`` is refused (exit 2) rather than mixed.
+
+Executors (:data:`EXECUTORS`): ``serial``; ``process`` (a ``ProcessPoolExecutor`` over a
+forkserver context whose server has imported the toolkit once, so workers start warm; the
+parent writes the CSV); ``ray`` (one remote task per trial). The row of a trial depends only on
+(object, variant pipeline, seed, stages), never on the executor (timing columns aside).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import signal
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError, ToolkitError
+from .experiment import Experiment, ExecutorSpec, ObjectRef, load_experiment
+from .result import Timings
+
+COUNT_KEYS = ("slices_right", "slices_left", "triplets_right", "triplets_left", "pairs_tested", "fc_pairs", "ik_calls")
+TIMING_KEYS = tuple(f.name for f in fields(Timings))
+TIMING_COLUMNS = tuple(f"t_{k}_ms" for k in TIMING_KEYS)
+STRATEGY_COLUMNS = ("cloud", "approach", "slicer", "sampler", "pairing", "metric", "ik")
+KEY_COLUMNS = ("object", "variant", "trial")
+COLUMNS: tuple[str, ...] = (
+    *KEY_COLUMNS, "seed", "success", "failed_stage", "quality", "force_closure",
+    "ik_solver", "ik_success", "ik_error_m", "ik_iterations", "path_length", "lifted",
+    *TIMING_COLUMNS, *COUNT_KEYS, "n_points", "error", *STRATEGY_COLUMNS,
+)
+CRASH = "crash"  # failed_stage of a trial that raised
+MAX_ERROR_CHARS = 500
+#: thread pools limited to one thread in worker processes (unless already set by the user)
+WORKER_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+# ----------------------------------------------------------------------------- one trial
+@dataclass(frozen=True)
+class TrialTask:
+    """Everything a worker needs for one trial (small and picklable)."""
+
+    obj: ObjectRef
+    variant: str
+    pipeline: dict[str, Any]  # the variant's full pipeline (Variant.config())
+    stages: tuple[str, ...]
+    trial: int
+    seed: int
+    strategies: dict[str, str]  # family -> name, for the CSV
+
+    @property
+    def key(self) -> tuple[str, str, str]:
+        return (self.obj.label, self.variant, str(self.trial))
+
+
+# per-process memo of immutable values: objects and pipelines are built once per worker
+_OBJECTS: dict[tuple, Any] = {}
+_PIPELINES: dict[str, Any] = {}
+
+
+def _cached_object(ref: ObjectRef):
+    k = (ref.ref, ref.scale, ref.base_dir)
+    if k not in _OBJECTS:
+        _OBJECTS[k] = ref.load()
+    return _OBJECTS[k]
+
+
+def _cached_pipeline(variant: str, raw: dict[str, Any]):
+    import json
+
+    from .pipeline import resolve_pipeline
+
+    k = json.dumps(raw, sort_keys=True, default=str)
+    if k not in _PIPELINES:
+        _PIPELINES[k] = resolve_pipeline(raw, where=f"variant {variant}")
+    return _PIPELINES[k]
+
+
+def run_trial(task: TrialTask) -> dict[str, str]:
+    """Run one trial and return its CSV row (strings); an exception becomes a ``crash`` row."""
+    from .pipeline import run_query
+
+    try:
+        obj = _cached_object(task.obj)
+        pipe = _cached_pipeline(task.variant, task.pipeline)
+        res = run_query(obj, pipe, seed=task.seed, stages=task.stages)
+    except Exception as exc:  # recorded, and the run goes on
+        return crash_row(task, exc)
+    return result_row(task, res)
+
+
+def _base_row(task: TrialTask) -> dict[str, str]:
+    row = dict.fromkeys(COLUMNS, "")
+    row.update(object=task.obj.label, variant=task.variant, trial=str(task.trial), seed=str(task.seed))
+    row.update({c: task.strategies.get(c, "") for c in STRATEGY_COLUMNS})
+    return row
+
+
+def _b(v: bool) -> str:
+    return "true" if v else "false"
+
+
+def _f(v: float) -> str:
+    return repr(float(v))
+
+
+def result_row(task: TrialTask, res) -> dict[str, str]:
+    """The CSV row of a GraspResult."""
+    row = _base_row(task)
+    row["success"] = _b(res.success)
+    row["failed_stage"] = res.failed_stage or ""
+    if res.grasp is not None:
+        row["quality"] = _f(res.grasp.quality.value)
+        row["force_closure"] = _b(res.grasp.quality.force_closure)
+    if "ik" in res.stages and res.ik is not None:
+        row["ik_solver"] = str(res.ik["solver"])
+        row["ik_success"] = _b(res.ik["success"])
+        row["ik_error_m"] = _f(res.ik["max_error_m"])
+        row["ik_iterations"] = str(int(res.ik["iterations"]))
+    if "plan" in res.stages and res.plan is not None:  # not in this version
+        wps = res.plan.get("waypoints") or []
+        if len(wps) > 1:
+            import numpy as np
+
+            row["path_length"] = _f(np.linalg.norm(np.diff(np.asarray(wps, float), axis=0), axis=1).sum())
+    if "execute" in res.stages and res.execution is not None:
+        row["lifted"] = _b(res.execution["lifted"])
+    t = res.timings.as_dict()
+    for k in TIMING_KEYS:
+        row[f"t_{k}_ms"] = f"{float(t.get(k, 0.0)):.3f}"
+    for k in COUNT_KEYS:
+        row[k] = str(int(res.counts.get(k, 0)))
+    row["n_points"] = str(int(res.n_points))
+    return row
+
+
+def crash_row(task: TrialTask, exc: BaseException | str) -> dict[str, str]:
+    row = _base_row(task)
+    msg = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+    row.update(success="false", failed_stage=CRASH, error=" ".join(str(msg).split())[:MAX_ERROR_CHARS])
+    return row
+
+
+def _worker_init() -> None:
+    """Each worker: Ctrl-C is the parent's business (it stops the pool); heavy imports once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    warm_up()
+
+
+def warm_up() -> None:
+    """Import what every trial needs (open3d ~0.7 s, the strategies), outside trial timings."""
+    from .cloud import open3d
+    from .registry import FAMILIES
+
+    open3d()
+    for reg in FAMILIES.values():
+        reg.names()
+
+
+# ----------------------------------------------------------------------------- executors
+class SerialExecutor:
+    """Trials one after the other in this process."""
+
+    name = "serial"
+
+    def __init__(self, spec: ExecutorSpec):
+        self.spec = spec
+        self.workers = 1
+
+    def run(self, tasks: list[TrialTask]) -> Iterator[dict[str, str]]:
+        warm_up()
+        for t in tasks:
+            yield run_trial(t)
+
+
+class ProcessExecutor:
+    """Trials in worker processes (``concurrent.futures``, forkserver context); rows come back to
+    the parent, which writes them. At most ``workers`` trials are in flight, so when a worker dies
+    (a crash in native code) the suspects are known: each is run again alone in a fresh worker,
+    and the one that kills it again is recorded as a crash; the others carry on in a new pool."""
+
+    name = "process"
+
+    def __init__(self, spec: ExecutorSpec):
+        self.spec = spec
+        self.workers = spec.workers or os.cpu_count() or 1
+
+    def _context(self):
+        """A forkserver context whose server has imported the toolkit, with one thread per worker
+        (OpenMP/BLAS pools in every worker on few cores spin against each other)."""
+        import multiprocessing as mp
+        from multiprocessing import forkserver
+
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["toolkit.runner", "toolkit.pipeline"])
+        saved = {k: os.environ.get(k) for k in WORKER_THREAD_VARS}
+        os.environ.update({k: os.environ.get(k) or "1" for k in WORKER_THREAD_VARS})
+        try:
+            forkserver.ensure_running()  # the server and every worker get this environment
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        return ctx
+
+    def _pool(self, workers: int):
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
+
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=self._context(), initializer=_worker_init)
+        try:
+            pool.submit(_ping).result()
+        except BrokenProcessPool:
+            _kill_pool(pool)
+            raise ToolkitError(
+                "executor process: the worker processes die on start-up. A script that runs experiments "
+                "with this executor needs its code under `if __name__ == \"__main__\":` (workers import "
+                "the main module), or use executor: serial"
+            ) from None
+        return pool
+
+    def run(self, tasks: list[TrialTask]) -> Iterator[dict[str, str]]:
+        from collections import deque
+
+        queue = deque(tasks)
+        while queue:
+            suspects = yield from self._drain(self._pool(min(self.workers, len(queue))), queue, self.workers)
+            for t in suspects:  # alone, so that a trial that kills its worker only takes itself down
+                again = yield from self._drain(self._pool(1), deque([t]), 1)
+                for t2 in again:
+                    yield crash_row(t2, "worker process died (a crash in native code?)")
+
+    def _drain(self, pool, queue, window: int):
+        """Run ``queue`` on ``pool`` with ``window`` trials in flight; returns the trials in flight
+        when the pool broke (empty when all ran)."""
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        inflight: dict[Any, TrialTask] = {}
+        try:
+            while queue or inflight:
+                while queue and len(inflight) < window:
+                    t = queue.popleft()
+                    inflight[pool.submit(run_trial, t)] = t
+                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                broken = []
+                for f in done:
+                    t = inflight.pop(f)
+                    try:
+                        row = f.result()
+                    except BrokenProcessPool:
+                        broken.append(t)
+                        continue
+                    yield row
+                if broken:
+                    _kill_pool(pool)
+                    return broken + list(inflight.values())
+        except BaseException:  # Ctrl-C or the consumer stopped: stop the workers now
+            _kill_pool(pool)
+            raise
+        pool.shutdown(wait=True)
+        return []
+
+
+def _ping() -> bool:
+    return True
+
+
+def _kill_pool(pool) -> None:
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in list((getattr(pool, "_processes", None) or {}).values()):  # no public API before 3.14
+        if p.is_alive():
+            p.terminate()
+
+
+class RayExecutor:
+    """One Ray remote task per trial (``executor: {name: ray, address: ..., workers: N}``);
+    ``workers`` bounds the trials in flight (default: the cluster's CPUs)."""
+
+    name = "ray"
+
+    def __init__(self, spec: ExecutorSpec):
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError("executor ray needs `pip install -e .[ray]` (ray is not installed)") from None
+        self.spec = spec
+        self.workers = spec.workers or 0
+
+    def run(self, tasks: list[TrialTask]) -> Iterator[dict[str, str]]:
+        import ray
+
+        if not ray.is_initialized():
+            kw = {"num_cpus": self.workers} if self.spec.address is None and self.workers else {}
+            ray.init(address=self.spec.address, ignore_reinit_error=True, log_to_driver=False, **kw)
+        remote = ray.remote(num_cpus=1)(_ray_trial)
+        limit = self.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        queue = list(tasks)
+        inflight: dict[Any, TrialTask] = {}
+        try:
+            while queue or inflight:
+                while queue and len(inflight) < limit:
+                    t = queue.pop(0)
+                    inflight[remote.remote(t)] = t
+                done, _ = ray.wait(list(inflight), num_returns=1)
+                for ref in done:
+                    t = inflight.pop(ref)
+                    try:
+                        yield ray.get(ref)
+                    except ray.exceptions.RayError as e:  # the worker died, or the task was lost
+                        yield crash_row(t, f"ray: {type(e).__name__}: {e}")
+        except BaseException:
+            for ref in inflight:
+                ray.cancel(ref, force=True)
+            raise
+
+
+def _ray_trial(task: TrialTask) -> dict[str, str]:
+    if not getattr(_ray_trial, "_warm", False):  # once per Ray worker process
+        warm_up()
+        _ray_trial._warm = True  # type: ignore[attr-defined]
+    return run_trial(task)
+
+
+EXECUTORS: dict[str, type] = {e.name: e for e in (SerialExecutor, ProcessExecutor, RayExecutor)}
+
+
+# ----------------------------------------------------------------------------- trials.csv
+def format_row(row: dict[str, str]) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow([row.get(c, "") for c in COLUMNS])
+    return buf.getvalue()
+
+
+class TrialsCSV:
+    """``trials.csv``, append-only; opening it drops a last row cut short and reads what is done."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.rows: dict[tuple[str, str, str], dict[str, str]] = {}
+        self._f = None
+
+    def open(self) -> "TrialsCSV":
+        if self.path.exists() and self.path.stat().st_size > 0:
+            data = self.path.read_bytes()
+            if not data.endswith(b"\n"):  # killed mid-write: drop the partial row
+                cut = data.rfind(b"\n") + 1
+                with open(self.path, "r+b") as f:
+                    f.truncate(cut)
+                data = data[:cut]
+            reader = csv.DictReader(io.StringIO(data.decode()))
+            if reader.fieldnames is not None and tuple(reader.fieldnames) != COLUMNS:
+                raise ConfigError(
+                    f"{self.path}: its columns are not those of this version of the toolkit; "
+                    "move it away or choose another output: folder"
+                )
+            for r in reader:
+                self.rows.setdefault((r["object"], r["variant"], r["trial"]), r)
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        self._f = open(self.path, "a", newline="")
+        if new:
+            self._write(",".join(COLUMNS) + "\n")
+        return self
+
+    def _write(self, text: str) -> None:
+        self._f.write(text)  # one write per row: a row is in the file whole or not at all
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def append(self, row: dict[str, str]) -> None:
+        self._write(format_row(row))
+        self.rows.setdefault((row["object"], row["variant"], row["trial"]), row)
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def __enter__(self) -> "TrialsCSV":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------- the run
+@dataclass(frozen=True)
+class RunOutcome:
+    output: Path
+    n_trials: int  # in the experiment
+    n_run: int  # run this time
+    n_resumed: int  # found in trials.csv
+    n_success: int  # of the experiment's trials
+    n_crashed: int
+    wall_s: float  # running the trials (executor start to last row)
+    trial_s: float  # sum of t_total_ms of the trials run this time, in seconds
+    executor: str
+    workers: int
+
+    @property
+    def all_succeeded(self) -> bool:
+        return self.n_success == self.n_trials
+
+    @property
+    def overhead_pct(self) -> float | None:
+        """Runner time not spent inside run_query, as % of trial time (serial runs only)."""
+        if self.workers != 1 or self.trial_s <= 0:
+            return None
+        return 100.0 * (self.wall_s - self.trial_s) / self.trial_s
+
+
+def tasks_for(exp: Experiment) -> list[TrialTask]:
+    """Every trial of the experiment, trial-major (an interrupted run covers every object and
+    variant a little rather than the first ones fully)."""
+    per_variant = [(v.name, v.config(), v.strategy_names()) for v in exp.variants]
+    out = []
+    for t in range(exp.trials):
+        for o in exp.objects:
+            seed = exp.trial_seed(o, t)
+            for name, cfg, names in per_variant:
+                out.append(TrialTask(o, name, cfg, exp.stages, t, seed, names))
+    return out
+
+
+def run_experiment(path: str | os.PathLike, **kw) -> Path:
+    """Run an experiment file (resuming), write its report; returns the output folder."""
+    return run(path, **kw).output
+
+
+def run(
+    exp: Experiment | str | os.PathLike,
+    progress: bool = True,
+    executor: str | None = None,
+    workers: int | None = None,
+    report: bool = True,
+) -> RunOutcome:
+    """Run what is not yet in ``trials.csv``; ``executor``/``workers`` override the file's."""
+    import yaml
+
+    if not isinstance(exp, Experiment):
+        exp = load_experiment(exp)
+    spec = exp.executor
+    if executor is not None and executor not in EXECUTORS:
+        raise ConfigError(f"--executor: unknown executor {executor!r}; known: {', '.join(EXECUTORS)}")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers: expected a positive number, got {workers}")
+    if executor is not None or workers is not None:
+        spec = spec.model_copy(update={k: v for k, v in (("name", executor), ("workers", workers)) if v is not None})
+    ex = EXECUTORS[spec.name](spec)
+
+    out = exp.output
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{exp.path.name}:output: cannot create {out} ({e.strerror})") from None
+    resolved = exp.resolved()
+    _check_resume(exp, out / "config.resolved.yaml", resolved)
+    tmp = out / "config.resolved.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(resolved, sort_keys=False))
+    os.replace(tmp, out / "config.resolved.yaml")
+
+    tasks_all = tasks_for(exp)
+    with TrialsCSV(out / "trials.csv") as table:
+        todo = [t for t in tasks_all if t.key not in table.rows]
+        n_resumed = len(tasks_all) - len(todo)
+        keys = {t.key for t in tasks_all}
+        t0 = time.perf_counter()
+        trial_s = 0.0
+        bar = _Progress(len(tasks_all), exp, ex, enabled=progress)
+        bar.start(sum(1 for k in keys if k in table.rows), sum(1 for k in keys if table.rows.get(k, {}).get("success") == "true"))
+        try:
+            for row in ex.run(todo) if todo else ():
+                table.append(row)
+                trial_s += float(row["t_total_ms"] or 0.0) / 1e3
+                bar.advance(row["success"] == "true")
+        finally:
+            bar.stop()
+        wall = time.perf_counter() - t0
+        rows = [table.rows[k] for k in keys if k in table.rows]
+    if report:
+        from .report import write_report
+
+        write_report(out, [o.label for o in exp.objects], [v.name for v in exp.variants])
+    return RunOutcome(
+        out, len(tasks_all), len(todo), n_resumed,
+        sum(r["success"] == "true" for r in rows), sum(r["failed_stage"] == CRASH for r in rows),
+        wall, trial_s, ex.name, ex.workers,
+    )
+
+
+def _check_resume(exp: Experiment, path: Path, resolved: dict[str, Any]) -> None:
+    """Refuse to mix trials of two configurations under one variant name."""
+    import yaml
+
+    if not path.exists() or not (path.parent / "trials.csv").exists():
+        return
+    try:
+        old = yaml.safe_load(path.read_text()) or {}
+    except (yaml.YAMLError, OSError):
+        return
+    hint = "use another output: folder, or delete it to start again"
+    for key in ("seed", "stages"):
+        if key in old and old[key] != resolved[key]:
+            raise ConfigError(
+                f"{exp.path.name}:{key}: {resolved[key]!r} differs from {old[key]!r} of the trials already in "
+                f"{path.parent}; {hint}"
+            )
+    before = {v["name"]: v["pipeline"] for v in old.get("variants", []) if isinstance(v, dict) and "name" in v}
+    for v in resolved["variants"]:
+        if v["name"] in before and before[v["name"]] != v["pipeline"]:
+            diff = _first_difference(before[v["name"]], v["pipeline"])
+            raise ConfigError(
+                f"{exp.path.name}: variant {v['name']!r} changed since its trials in {path.parent} were run "
+                f"({diff}); rename the variant, or {hint}"
+            )
+
+
+def _first_difference(a: Any, b: Any, where: str = "") -> str:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in list(a) + [k for k in b if k not in a]:
+            if a.get(k) != b.get(k):
+                return _first_difference(a.get(k), b.get(k), f"{where}.{k}" if where else str(k))
+    return f"{where}: {a!r} -> {b!r}"
+
+
+class _Progress:
+    """A rich progress bar on stderr: done/total, live success rate, elapsed and ETA."""
+
+    def __init__(self, total: int, exp: Experiment, ex, enabled: bool = True):
+        self.total, self.enabled = total, enabled
+        self.exp, self.ex = exp, ex
+        self.p = None
+
+    def start(self, done: int, ok: int) -> None:
+        self.done, self.ok = done, ok
+        if not self.enabled:
+            return
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self.p = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("success {task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+            console=Console(stderr=True), transient=False,
+        )
+        self.p.start()
+        desc = f"{self.exp.name} ({self.ex.name} x{self.ex.workers})"
+        self.task = self.p.add_task(desc, total=self.total, completed=done, rate=self._rate())
+
+    def _rate(self) -> str:
+        return f"{self.ok}/{self.done} ({100.0 * self.ok / self.done:.0f}%)" if self.done else "-"
+
+    def advance(self, ok: bool) -> None:
+        self.done += 1
+        self.ok += bool(ok)
+        if self.p is not None:
+            self.p.update(self.task, advance=1, rate=self._rate())
+
+    def stop(self) -> None:
+        if self.p is not None:
+            self.p.stop()
