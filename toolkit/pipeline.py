@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -162,17 +162,6 @@ class _Progress:
 
     def failed_stage(self) -> str:
         return FAIL_ORDER[min(self.deepest + 1, len(FAIL_ORDER) - 1)]
-
-
-@dataclass
-class QueryContext:
-    """Everything one query needs, built once (a robot stage may add its session here)."""
-
-    obj: LoadedObject
-    pipeline: Pipeline
-    seed: int
-    stages: tuple[str, ...]
-    description: RobotDescription = field(default_factory=default_description)
 
 
 def stages_upto(last: str) -> tuple[str, ...]:
