@@ -288,8 +288,9 @@ def _check_triplets(cloud: Cloud, sets, side: str, level: int, tr: Triplets, r_d
     assert np.isin(i, pool).all() and np.isin(m, pool).all()
     P, N = cloud.points, cloud.normals
     margin = cfg.normal_margin
-    assert (N[t] @ r_dir < -margin).all()  # thumb normals away from the robot
-    assert (N[i] @ r_dir > margin).all() and (N[m] @ r_dir > margin).all()
+    r_thumb = r_dir if cfg.thumb_normals == "away" else -r_dir  # thumb normals against r_thumb
+    assert (N[t] @ r_thumb < -margin).all()
+    assert (N[i] @ r_thumb > margin).all() and (N[m] @ r_thumb > margin).all()
     d_ti = np.linalg.norm(P[t] - P[i], axis=1)
     d_tm = np.linalg.norm(P[t] - P[m], axis=1)
     d_im = np.linalg.norm(P[i] - P[m], axis=1)
@@ -368,7 +369,8 @@ def _one_slice(indices) -> SliceSet:
 @pytest.mark.parametrize("case", ["empty slice", "no thumb points", "one finger point", "no finger points"])
 def test_sampler_short_pools_give_empty_triplets(name, case, rugby, rugby_slices):
     axis, o, r_dir, sets = rugby_slices
-    d = rugby.normals @ r_dir
+    sampler = SAMPLER.build(name)
+    d = rugby.normals @ (r_dir if sampler.config.thumb_normals == "away" else -r_dir)
     thumbs, fingers = np.flatnonzero(d < -0.5), np.flatnonzero(d > 0.5)
     ix = {
         "empty slice": [],
@@ -376,7 +378,6 @@ def test_sampler_short_pools_give_empty_triplets(name, case, rugby, rugby_slices
         "one finger point": np.concatenate([thumbs[:50], fingers[:1]]),
         "no finger points": thumbs[:50],
     }[case]
-    sampler = SAMPLER.build(name)
     tr = sampler.sample_slice(rugby, _one_slice(ix), 0, r_dir, CTX, np.random.default_rng(0))
     assert isinstance(tr, Triplets) and len(tr) == 0 and tr.idx.shape == (0, 3)
     assert (tr.side, tr.level) == ("right", 0)

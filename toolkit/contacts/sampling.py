@@ -161,8 +161,12 @@ class _Common(StrategyConfig):
     max_normal_dot: float = Field(
         1.0, ge=-1.0, le=1.0, description="thumb normal . finger normal at most this (1: no test; 0: >= 90 deg apart)"
     )
+    # Default "toward": with the arms of this robot the wrist, and so the thumb, is on the robot's
+    # side of the object; measured on 44 trials (11 objects, analytic IK, cross_slice): force
+    # closure 100% either way, IK solved for 27.3% of them with "toward" against 6.8% with
+    # "away".  "away" is the paper's rule for its own robot (Fig. 4).
     thumb_normals: Literal["away", "toward"] = Field(
-        "away", description="thumb points: normals away from the robot (paper) or towards it"
+        "toward", description="thumb points: normals towards the robot (default) or away from it (paper)"
     )
 
 
