@@ -15,20 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from .description import FINGERS, SIDES
-
-ARM_JOINTS = (
-    "shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint",
-)
-# Allegro joint numbers per finger (index 0-3, middle 4-7, ring 8-11, thumb 12-15)
-FINGER_JOINT_NUMBERS = {"index": (0, 1, 2, 3), "middle": (4, 5, 6, 7), "ring": (8, 9, 10, 11), "thumb": (12, 13, 14, 15)}
-
+from .urdf import FINGER_JOINT_NUMBERS, UR5_JOINTS
 
 def finger_joint_names(side: str, finger: str) -> list[str]:
     return [f"{side}_joint_{k}.0" for k in FINGER_JOINT_NUMBERS[finger]]
 
 
 def arm_joint_names(side: str) -> list[str]:
-    return [f"{side}_{j}" for j in ARM_JOINTS]
+    return [f"{side}_{j}" for j in UR5_JOINTS]
 
 
 def contact_frame(side: str, finger: str) -> str:
