@@ -337,7 +337,7 @@ def test_sampler_respects_small_nmax_and_strict_quality(name, rugby, rugby_slice
 def test_sampler_same_seed_same_triplets(name, rugby, rugby_slices):
     axis, o, r_dir, sets = rugby_slices
     sampler = SAMPLER.build(name)
-    for level in (2, 8):
+    for level in (1, 3):  # near the extreme: the end cap, where every sampler finds triplets
         a = sampler.sample_slice(rugby, sets["right"], level, r_dir, CTX, np.random.default_rng(42))
         b = SAMPLER.build(name).sample_slice(rugby, sets["right"], level, r_dir, CTX, np.random.default_rng(42))
         np.testing.assert_array_equal(a.idx, b.idx)
@@ -350,7 +350,7 @@ def test_sampler_different_seed_different_triplets(name, rugby, rugby_slices):
     if name in DETERMINISTIC_SAMPLERS:
         pytest.skip(f"{name} ignores the rng")
     axis, o, r_dir, sets = rugby_slices
-    sampler = SAMPLER.build(name)
+    sampler = SAMPLER.build({"name": name, "min_axial_normal": -1.0})  # deep slice: every normal
     level = 8
     ix = sets["right"].slices[level].indices
     d = rugby.normals[ix] @ r_dir
@@ -678,3 +678,19 @@ def test_degenerate_clouds_through_the_pipeline(kind, error, words, tmp_path):
     assert isinstance(e.value, InputError)
     msg = str(e.value)
     assert words in msg and path in msg
+
+
+def test_min_axial_normal_keeps_contacts_on_the_end_cap(rugby, rugby_slices):
+    axis, o, r_dir, sets = rugby_slices
+    loose = SAMPLER.build({"name": "cross_slice", "min_axial_normal": -1.0})
+    strict = SAMPLER.build({"name": "cross_slice", "min_axial_normal": 0.4})
+    for side, sign in (("right", 1.0), ("left", -1.0)):
+        kept = 0
+        for level in (1, 7):
+            b = strict.sample_slice(rugby, sets[side], level, r_dir, CTX, np.random.default_rng(0))
+            kept += len(b)
+            if len(b):
+                assert (rugby.normals[b.idx.ravel()] @ (sign * axis)).min() >= 0.4
+        assert kept > 0
+        a = loose.sample_slice(rugby, sets[side], 7, r_dir, CTX, np.random.default_rng(0))
+        assert (rugby.normals[a.idx.ravel()] @ (sign * axis)).min() < 0.4  # the test does filter

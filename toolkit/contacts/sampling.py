@@ -78,9 +78,10 @@ class _TripletSampler:
         ix = slices.slices[level].indices
         return split_thumb_fingers(cloud, ix, self.thumb_direction(r_dir), self.config.normal_margin)
 
-    def draw(self, cloud, st, sf, ctx, rng, n_wanted: int, max_draws: int):
+    def draw(self, cloud, st, sf, ctx, rng, n_wanted: int, max_draws: int, outward=None):
         """Draw distinct (thumb, f, f') combinations at random until ``n_wanted`` pass the checks
         or ``max_draws`` combinations were drawn or every combination was seen.
+        ``outward``: the approach axis pointing out of this hand's extreme (for ``min_axial_normal``).
         Returns (idx (m,3) thumb,index,middle, triangle quality Q (m,)) in draw order."""
         nt_, nf = len(st), len(sf)
         total = nt_ * comb(nf, 2)
@@ -120,6 +121,10 @@ class _TripletSampler:
                 Nn = cloud.normals
                 ok &= (Nn[it] * Nn[ia]).sum(axis=1) <= self.config.max_normal_dot
                 ok &= (Nn[it] * Nn[ib]).sum(axis=1) <= self.config.max_normal_dot
+            if self.config.min_axial_normal > -1.0 and outward is not None:  # contacts on the end cap
+                Nn = cloud.normals
+                lim = self.config.min_axial_normal
+                ok &= (Nn[it] @ outward >= lim) & (Nn[ia] @ outward >= lim) & (Nn[ib] @ outward >= lim)
             it, ia, ib, q = it[ok], ia[ok], ib[ok], q[ok]
             ii, im = label_fingers(P[it], P[ia], P[ib], ia, ib)
             take = slice(0, max(n_wanted - n_ok, 0))
@@ -139,6 +144,7 @@ class _TripletSampler:
         st, sf = self.pools(cloud, slices, level, r_dir)
         if len(st) == 0 or len(sf) < 2:
             return empty_triplets(slices.side, level)
+        self._outward = np.asarray(slices.axis) * (1.0 if slices.side == "right" else -1.0)
         return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng)
 
     def sample(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, ctx: SearchContext, rng: np.random.Generator) -> list[Triplets]:
@@ -147,7 +153,7 @@ class _TripletSampler:
 
     def sample_level(self, cloud, side, level, st, sf, ctx, rng) -> Triplets:
         n = self.n_target(st, sf)
-        idx, q = self.draw(cloud, st, sf, ctx, rng, n, self.config.max_draw_factor * n)
+        idx, q = self.draw(cloud, st, sf, ctx, rng, n, self.config.max_draw_factor * n, self._outward)
         return Triplets(side, level, idx, -np.arange(len(idx), dtype=float))
 
 
@@ -167,6 +173,10 @@ class _Common(StrategyConfig):
     # "away".  "away" is the paper's rule for its own robot (Fig. 4).
     thumb_normals: Literal["away", "toward"] = Field(
         "toward", description="thumb points: normals towards the robot (default) or away from it (paper)"
+    )
+    min_axial_normal: float = Field(
+        -1.0, ge=-1.0, le=1.0,
+        description="every contact normal . the approach axis out of its end at least this (-1: no test)",
     )
 
 
@@ -197,7 +207,7 @@ class OpposedSampler(_TripletSampler):
     def sample_level(self, cloud, side, level, st, sf, ctx, rng) -> Triplets:
         n = self.n_target(st, sf)
         pool = n * self.config.pool_factor
-        idx, q = self.draw(cloud, st, sf, ctx, rng, pool, self.config.max_draw_factor * pool)
+        idx, q = self.draw(cloud, st, sf, ctx, rng, pool, self.config.max_draw_factor * pool, self._outward)
         if len(idx) == 0:
             return empty_triplets(side, level)
         N = cloud.normals
@@ -215,6 +225,14 @@ class CrossSliceSampler(_TripletSampler):
     class Config(_Common):
         name: Literal["cross_slice"] = "cross_slice"
         neighbours: int = Field(1, ge=0, description="finger points from slices within this many levels")
+        # Measured on 273 triplets of 6 catalog objects (analytic IK, collision-aware): IK
+        # succeeded for 49% of the triplets whose normals face out along the axis (n . a >
+        # 0.75), 28% for 0.43-0.75, 0-2% below 0.1.  The Allegro hand reaches the end cap of
+        # an object, pads pressing inward along the axis, far more often than its sides.
+        min_axial_normal: float = Field(
+            0.4, ge=-1.0, le=1.0,
+            description="every contact normal . the approach axis out of its end at least this (-1: no test)",
+        )
 
     def pools(self, cloud, slices, level, r_dir):
         m = self.config.normal_margin
