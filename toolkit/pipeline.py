@@ -256,11 +256,11 @@ def run_query(
                 cloud, trip["right"], trip["left"], order, metric, axis, sc, deadline,
                 pipeline.search.max_pairs_per_axis, pipeline.search.max_hulls_per_axis,
                 best_bound_first=pipeline.search.order == "best_bound",
+                exclude=robot.excluded if robot is not None else None,
             )
             if result.trace is None or result.grasp is None:
                 result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
             for grasp in gen:
-                n_candidates += 1
                 prog.passed("force_closure")
                 if result.grasp is None or robot is None:
                     result.grasp, result.approach_axis = grasp, axis
@@ -268,6 +268,7 @@ def run_query(
                 if robot is None:
                     break
                 ok = robot.try_candidate(grasp, result, timings, counts, prog)
+                n_candidates += 1
                 if ok or n_candidates >= pipeline.search.max_candidates:
                     if ok:
                         result.grasp, result.approach_axis = grasp, axis

@@ -31,6 +31,16 @@ class IKOutcome:
     iterations: int
     reason: str = ""
     errors_m: dict = field(default_factory=dict)
+    side_solves: int = 0  # sides solved by the solver for this candidate (the rest came from the cache)
+
+
+@dataclass
+class SideOutcome:
+    success: bool
+    x: np.ndarray  # the side's 18 joints (kinematics order of Kinematics.side_dofs)
+    error_m: float  # worst fingertip error of that side by PyBullet FK
+    iterations: int
+    reason: str = ""
 
 
 class RobotStages:
@@ -39,10 +49,9 @@ class RobotStages:
     def __init__(self, obj, pipeline, description: RobotDescription, stages: tuple[str, ...], seed: int = 0):
         from .robot.world import World
 
-        for st in stages[2:]:
-            raise ConfigError(f"stage {st!r} (motion planning / execution) is not available in this version; use --stages ik")
         self.stages = stages
         self.ik = pipeline.build("ik")
+        self.planner = pipeline.build("planner") if "plan" in stages else None
         self.model = load_robot_model()
         self.kin: Kinematics = load_kinematics()
         self.world = World(self.model)
@@ -50,10 +59,29 @@ class RobotStages:
         if obj.mesh is None:
             raise ConfigError(f"{obj.source}: IK needs a mesh for collision checking; point-cloud files support --stages contacts only")
         self.world.load_object(obj.mesh)
+        self.clearance = {}
+        if self.ik.config.avoid_collisions:
+            from .robot.clearance import Clearance, SignedDistance
+
+            sdf = SignedDistance.from_mesh(obj.mesh)
+            self.clearance = {
+                s: Clearance(self.kin, s, sdf, self.world.support_top_z, self.model.touch_links[s], self.ik.config.clearance_m)
+                for s in SIDES
+            }
         self.home_kin = self.to_kin(self.model.home)
         for s in SIDES:
             self.home_kin[self.kin.ring_dofs[s]] = np.clip(RING_TUCKED, self.kin.lower[self.kin.ring_dofs[s]], self.kin.upper[self.kin.ring_dofs[s]])
         self.seed_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+        self.side_cache: dict[tuple, SideOutcome] = {}
+        self.seed = int(seed)
+        self.n_plans = 0
+        self.motion = None
+        if self.planner is not None:
+            from .robot.motion import GraspMotion
+
+            self.motion = GraspMotion(self.world, self.model, self.kin, self.order, self.planner)
+        self._failed: dict[str, set] = {s: set() for s in SIDES}  # cloud-index triplets whose IK failed
+        self._masks: dict[int, tuple[int, object, np.ndarray]] = {}
 
     @classmethod
     def create(cls, obj, pipeline, description, stages, seed: int = 0) -> "RobotStages":
@@ -81,55 +109,118 @@ class RobotStages:
     def collides(self, q_kin: np.ndarray) -> bool:
         return self.world.in_collision(self.to_model(q_kin), allowed_object_links=self.world.touch_links, margin=OBJECT_MARGIN_M)
 
-    def solve_ik(self, grasp, rng: np.random.Generator) -> IKOutcome:
-        """Both hands, one after the other (the arms share no joint); each candidate of the solver
-        is checked by PyBullet FK and for collisions before it is taken."""
+    def solve_side(self, side: str, points: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> SideOutcome:
+        """One hand's three contacts (the arms share no joint, so each side is its own problem;
+        the other side stays at home).  Each candidate of the solver is checked by PyBullet FK
+        and for collisions before it is taken."""
         from .robot.ik import SideProblem
 
-        targets = {
-            s: SideTargets(s, grasp.points[3 * i : 3 * i + 3], grasp.normals[3 * i : 3 * i + 3]) for i, s in enumerate(SIDES)
-        }
+        targets = {side: SideTargets(side, points, normals)}
         q = self.home_kin.copy()
-        iters = 0
-        for s in SIDES:
-            pb = SideProblem(self.kin, targets[s], q.copy(), self.ik.config.orientation_weight_m)
-            best, reason, found = (np.inf, None), f"{s}: no solution within the solver's budget", False
-            for x in self.ik.solve(pb, self.home_kin[pb.dofs], rng, world=self.order):
-                cand = q.copy()
-                cand[pb.dofs] = x
-                err, _ = self.verify(cand, targets, sides=(s,))
-                if err < best[0]:
-                    best = (err, x)
-                if err > VERIFY_TOL_M:
-                    reason = f"{s}: forward-kinematics check {err * 1e3:.1f} mm"
-                elif self.collides(cand):
-                    reason = f"{s}: in collision"
-                else:
-                    q, found = cand, True
-                    break
-            iters += pb.iterations
-            if not found:
-                if best[1] is None:  # nothing met the tolerance: report where the solver got to
-                    best = (None, pb.best_x if pb.best_x is not None else self.home_kin[pb.dofs])
-                q[pb.dofs] = best[1]
-                err, errs = self.verify(q, targets)
-                return IKOutcome(False, self.to_model(q), err, iters, reason, errs)
-        err, errs = self.verify(q, targets)
+        pb = SideProblem(self.kin, targets[side], q.copy(), self.ik.config.orientation_weight_m, self.clearance.get(side))
+        best, reason = (np.inf, None), "no solution within the solver's budget"
+        for x in self.ik.solve(pb, self.home_kin[pb.dofs], rng, world=self.order):
+            cand = q.copy()
+            cand[pb.dofs] = x
+            err, _ = self.verify(cand, targets, sides=(side,))
+            if err < best[0]:
+                best = (err, x)
+            if err > VERIFY_TOL_M:
+                reason = f"forward-kinematics check {err * 1e3:.1f} mm"
+            elif self.collides(cand):
+                reason = "in collision"
+            else:
+                return SideOutcome(True, x, err, pb.iterations, "")
+        if best[1] is None:  # nothing met the tolerance: report where the solver got to
+            x = pb.best_x if pb.best_x is not None else self.home_kin[pb.dofs]
+            cand = q.copy()
+            cand[pb.dofs] = x
+            best = (self.verify(cand, targets, sides=(side,))[0], x)
+        return SideOutcome(False, best[1], best[0], pb.iterations, reason)
+
+    def side(self, side: str, grasp, k: int, rng: np.random.Generator) -> tuple[SideOutcome, bool]:
+        """The side's outcome for the triplet of ``grasp`` (rows 3k..3k+2), cached by its cloud
+        indices: a triplet that failed IK fails in every pair it is part of.  Returns
+        (outcome, cached)."""
+        key = (side, tuple(int(i) for i in grasp.cloud_indices[3 * k : 3 * k + 3]))
+        hit = self.side_cache.get(key)
+        if hit is not None:
+            return hit, True
+        out = self.solve_side(side, grasp.points[3 * k : 3 * k + 3], grasp.normals[3 * k : 3 * k + 3], rng)
+        self.side_cache[key] = out
+        if not out.success:
+            self._failed[side].add(key[1])
+        return out, False
+
+    def excluded(self, triplets) -> np.ndarray:
+        """Bool mask of the rows of ``triplets`` (one hand, one level) whose IK already failed:
+        the search skips every pair they are in."""
+        failed = self._failed[triplets.side]
+        hit = self._masks.get(id(triplets))
+        if hit is not None and hit[0] == len(failed) and hit[1] is triplets:
+            return hit[2]
+        mask = np.zeros(len(triplets), dtype=bool)
+        if failed:
+            mask = np.fromiter((tuple(int(i) for i in row) in failed for row in triplets.idx), bool, len(triplets))
+        self._masks[id(triplets)] = (len(failed), triplets, mask)
+        return mask
+
+    def solve_ik(self, grasp, rng: np.random.Generator) -> IKOutcome:
+        """Both hands; a side that fails ends the attempt (its best configuration is reported,
+        the other side at its solution or at home)."""
+        q = self.home_kin.copy()
+        iters, fresh = 0, 0
+        for k, s in enumerate(SIDES):
+            out, cached = self.side(s, grasp, k, rng)
+            fresh += not cached
+            iters += 0 if cached else out.iterations
+            q[self.kin.side_dofs[s]] = out.x
+            if not out.success:
+                err, errs = self._errors(q, grasp, sides=(s,))
+                return IKOutcome(False, self.to_model(q), err, iters, f"{s}: {out.reason}", errs, fresh)
+        err, errs = self._errors(q, grasp)
         ok = err <= VERIFY_TOL_M and not self.collides(q)
-        return IKOutcome(ok, self.to_model(q), err, iters, "" if ok else "the two arms collide with each other", errs)
+        return IKOutcome(ok, self.to_model(q), err, iters, "" if ok else "the two arms collide with each other", errs, fresh)
+
+    def _errors(self, q_kin: np.ndarray, grasp, sides=SIDES) -> tuple[float, dict]:
+        targets = {s: SideTargets(s, grasp.points[3 * i : 3 * i + 3], grasp.normals[3 * i : 3 * i + 3]) for i, s in enumerate(SIDES)}
+        return self.verify(q_kin, targets, sides=sides)
 
     def try_candidate(self, grasp, result, timings, counts, prog) -> bool:
         t = time.perf_counter()
         rng = np.random.default_rng(self.seed_rng.integers(2**32))
         out = self.solve_ik(grasp, rng)
         timings.ik += (time.perf_counter() - t) * 1e3
-        counts["ik_calls"] += 1
+        counts["ik_calls"] += out.side_solves
         prev = result.ik
         if out.success or prev is None or (not prev["success"] and out.max_error_m < prev["max_error_m"]):
             result.ik = self.ik_record(out)
-        if out.success:
-            prog.passed("ik")
-        return out.success
+        if not out.success:
+            return False
+        prog.passed("ik")
+        if self.motion is None:
+            return True
+        t = time.perf_counter()
+        mo = self.motion.plan(out.q, seed=self.seed * 1000 + self.n_plans)
+        timings.planning += (time.perf_counter() - t) * 1e3
+        self.n_plans += 1
+        if mo.success or result.plan is None or not result.plan["success"]:
+            result.plan = self.plan_record(mo)
+        if not mo.success:
+            return False
+        prog.passed("planning")
+        return True
+
+    def plan_record(self, mo) -> dict:
+        return {
+            "planner": self.planner.strategy_name,
+            "success": bool(mo.success),
+            "joint_names": list(self.model.joint_names),
+            "waypoints": [[float(v) for v in w] for w in mo.waypoints],
+            "reason": mo.reason,
+            "path_length_rad": float(mo.path_length_rad),
+            "n_checks": int(mo.n_checks),
+        }
 
     def ik_record(self, out: IKOutcome) -> dict:
         m = self.model

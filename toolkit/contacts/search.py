@@ -8,7 +8,7 @@ is a generator, so a rejected candidate simply lets it go on (Algorithm 3's loop
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +44,7 @@ def candidate_grasps(
     max_pairs: int,
     max_hulls: int,
     best_bound_first: bool = False,
+    exclude: Callable[[Triplets], np.ndarray] | None = None,
 ) -> Iterator[Grasp]:
     """Yield accepted grasps in the order of ``level_pairs`` then (right row, left column).
 
@@ -53,7 +54,11 @@ def candidate_grasps(
     For the Ferrari-Canny metric with torques about the object, the support function
     of every triplet's cone wrenches is computed once, so the upper bound of Q1 for all
     pairs of a level pair is one vectorised max/min; only pairs whose bound reaches the
-    threshold get the exact gate and a hull.  Other metrics are evaluated pair by pair."""
+    threshold get the exact gate and a hull.  Other metrics are evaluated pair by pair.
+
+    ``exclude(triplets)``, when given, is asked before each block for a bool mask of the
+    triplets that can no longer be part of a grasp (their hand's IK failed): their pairs
+    are skipped without a hull."""
     o, radius = cloud.barycenter, cloud.radius
     pairs_end, hulls_end = counts.pairs_tested + max_pairs, counts.hulls + max_hulls
 
@@ -91,6 +96,9 @@ def candidate_grasps(
                     counts.search_s += time.perf_counter() - t0
                     return
                 upper = np.maximum(Hr[r0 : r0 + rows_per, None, :], Hl[None, :, :]).min(axis=2)
+                if exclude is not None:
+                    upper[exclude(tr)[r0 : r0 + rows_per]] = -np.inf
+                    upper[:, exclude(tl)] = -np.inf
                 base = counts.pairs_tested
                 flat = upper.reshape(-1)
                 hits = np.flatnonzero(flat >= thr)
@@ -102,6 +110,8 @@ def candidate_grasps(
                         counts.search_s += time.perf_counter() - t0
                         return
                     a, b = r0 + h // len(tl), h % len(tl)
+                    if exclude is not None and (exclude(tr)[a] or exclude(tl)[b]):
+                        continue  # a hand's IK failed for this triplet since the block was screened
                     W = np.concatenate([Wr[a], Wl[b]])
                     if not strict_force_closure(W):
                         continue
@@ -121,6 +131,8 @@ def candidate_grasps(
                 for b in range(len(tl)):
                     if spent():
                         return
+                    if exclude is not None and (exclude(tr)[a] or exclude(tl)[b]):
+                        continue
                     t0 = time.perf_counter()
                     idx = np.concatenate([tr.idx[a], tl.idx[b]])
                     q = metric.evaluate(P[idx], N[idx], o, radius, screen=True)

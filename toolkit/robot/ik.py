@@ -36,6 +36,13 @@ class IKConfig(StrategyConfig):
     orientation_weight_m: float = Field(0.02, ge=0, description="metres of residual per radian of pad misalignment")
     max_restarts: int = Field(30, ge=1, description="starts per side")
     time_budget_s: float = Field(2.0, gt=0, description="per side and query")
+    avoid_collisions: bool = Field(
+        True, description="keep the hand and wrist out of the object and the table while solving (spheres on a distance grid)"
+    )
+    clearance_m: float = Field(0.004, ge=0, le=0.05, description="gap those spheres keep (the PyBullet check keeps 3 mm)")
+
+
+CLEAR_TOL_M = 0.0015  # a solution may leave a sphere this far inside its clearance
 
 
 @dataclass
@@ -44,6 +51,7 @@ class SideProblem:
     targets: SideTargets
     q_base: np.ndarray  # full configuration the side's joints are written into (ring tucked)
     w_ori: float
+    clearance: object = None  # toolkit.robot.clearance.Clearance: keep the hand out of the object and table
     iterations: int = 0
     best_x: np.ndarray | None = None  # lowest worst-fingertip error seen (for failure reports)
     best_err: float = np.inf
@@ -74,6 +82,9 @@ class SideProblem:
         # pad error z - d: zero only when the pad faces into the surface (z x d would also
         # vanish with the pad facing out, a spurious minimum the solvers fell into)
         r = np.concatenate([(P - self.targets.points).ravel(), self.w_ori * (Z - D).ravel()])
+        rc, Jc = self.clearance.residual(self.dofs, jac) if self.clearance is not None else (None, None)
+        if rc is not None and len(rc):
+            r = np.concatenate([r, rc])
         if not jac:
             return r, None
         J = np.empty((18, len(self.dofs)))
@@ -82,7 +93,13 @@ class SideProblem:
             J[3 * k : 3 * k + 3] = Jf[:3]
             # d/dt (z - d) = w x z = -[z]x w
             J[9 + 3 * k : 12 + 3 * k] = -self.w_ori * (_skew(Z[k]) @ Jf[3:])
+        if Jc is not None and len(Jc):
+            J = np.vstack([J, Jc])
         return r, J
+
+    def clear(self, r: np.ndarray) -> bool:
+        """No clearance row of the residual ``r`` is violated by more than 1.5 mm."""
+        return len(r) <= 18 or float(r[18:].max()) < CLEAR_TOL_M * (self.clearance.weight if self.clearance else 1.0)
 
     def errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(position error per finger (3,) m, pad angle per finger (3,) degrees)."""
@@ -128,6 +145,14 @@ class IKWorld:
     def to_model(self, q_kin: np.ndarray) -> np.ndarray:
         return np.asarray(q_kin)[self.perm]
 
+    def arm_collides(self, pb: "SideProblem", x: np.ndarray) -> bool:
+        """Self-collision of the robot with the side's arm joints at ``x[:6]`` and its fingers
+        as in ``pb.q_base`` (PyBullet): the arm folding onto itself or the other arm."""
+        q = pb.q_base.copy()
+        q[pb.dofs[:6]] = x[:6]
+        self.world.set_q(self.to_model(q))
+        return bool(self.world.self_collisions(0.0, first=True))
+
     def to_kin(self, q_model: np.ndarray) -> np.ndarray:
         q = np.empty(len(q_model))
         q[self.perm] = q_model
@@ -141,7 +166,7 @@ class _Solver:
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config!r})"
 
-    def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator) -> Iterator[np.ndarray]:
+    def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
         """Home first, then random perturbations of it (arm) and random finger joints."""
         yield x_home.copy()
         span = pb.hi - pb.lo
@@ -155,7 +180,7 @@ class _Solver:
         """Candidates meeting the tolerance by the solver's kinematics, one per successful start.
         ``world`` (the robot stages) is there for solvers that need the simulator."""
         deadline = time.perf_counter() + self.config.time_budget_s
-        for k, x0 in enumerate(self.starts(pb, x_home, rng)):
+        for k, x0 in enumerate(self.starts(pb, x_home, rng, world)):
             if k >= self.config.max_restarts or time.perf_counter() > deadline:
                 return
             x = self.descend(pb, x0, deadline)
@@ -184,7 +209,7 @@ class JacobianTranspose(_Solver):
         tol = 0.5 * self.config.tolerance_m
         for it in range(self.config.max_iterations):
             r, J = pb.residual(x)
-            if np.abs(r[:9]).max() < tol / np.sqrt(3) and it % 10 == 0 and pb.ok(x, self.config):
+            if np.abs(r[:9]).max() < tol / np.sqrt(3) and it % 10 == 0 and pb.clear(r) and pb.ok(x, self.config):
                 return x
             g = J.T @ r
             Jg = J @ g
@@ -206,10 +231,16 @@ MAX_STEP_RAD = 0.4  # largest joint change of one damped step
 
 
 def damped_step(J: np.ndarray, e: np.ndarray, lam: float) -> np.ndarray:
-    """J^T (J J^T + lambda^2 I)^-1 e, scaled down so no joint moves more than MAX_STEP_RAD."""
-    A = J @ J.T
-    A[np.diag_indices_from(A)] += lam**2
-    step = J.T @ np.linalg.solve(A, e)
+    """J^T (J J^T + lambda^2 I)^-1 e, scaled down so no joint moves more than MAX_STEP_RAD.
+    (With more rows than joints the same step is (J^T J + lambda^2 I)^-1 J^T e, the smaller solve.)"""
+    if J.shape[0] > J.shape[1]:
+        A = J.T @ J
+        A[np.diag_indices_from(A)] += lam**2
+        step = np.linalg.solve(A, J.T @ e)
+    else:
+        A = J @ J.T
+        A[np.diag_indices_from(A)] += lam**2
+        step = J.T @ np.linalg.solve(A, e)
     n = np.abs(step).max()
     return step * (MAX_STEP_RAD / n) if n > MAX_STEP_RAD else step
 
@@ -221,7 +252,7 @@ def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm
     r, J = pb.residual(x)
     cost = r @ r
     for it in range(iters):
-        if np.abs(r[:9]).max() < 0.5 * cfg.tolerance_m / np.sqrt(3):
+        if np.abs(r[:9]).max() < 0.5 * cfg.tolerance_m / np.sqrt(3) and pb.clear(r):
             if pb.ok(x, cfg):
                 return x
         xn = np.clip(x - damped_step(J, r, lam), pb.lo, pb.hi)
@@ -235,7 +266,13 @@ def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm
             lam = min(lam * 4.0, 10.0)
         if it % 20 == 0 and time.perf_counter() > deadline:
             break
+        if it == STALL_ITERATIONS and np.abs(r[:9]).max() > STALL_ERROR_M:
+            break  # far off after this many steps: a new start pays more than going on
     return x
+
+
+STALL_ITERATIONS = 25
+STALL_ERROR_M = 0.02
 
 
 class _NumericStarts(_Solver):
@@ -243,12 +280,12 @@ class _NumericStarts(_Solver):
     least squares (arm joints only, 6-D pose task) to the fitted palm pose; then random
     restarts around home."""
 
-    def starts(self, pb, x_home, rng):
+    def starts(self, pb, x_home, rng, world=None):
         for fingers, goal in palm_goals(pb):
             x = x_home.copy()
             x[6:] = fingers
             yield _arm_to_pose(pb, x, goal, self.config.damping)
-        yield from super().starts(pb, x_home, rng)
+        yield from super().starts(pb, x_home, rng, world)
 
 
 def _arm_to_pose(pb: SideProblem, x: np.ndarray, goal: np.ndarray, lam: float, iters: int = 60) -> np.ndarray:
@@ -338,24 +375,69 @@ class AnalyticPalmLM(_Solver):
         name: Literal["analytic"] = "analytic"
         damping: float = Field(0.02, gt=0, description="initial LM damping")
         max_iterations: int = Field(60, ge=1, description="LM iterations per start")
+        database_matches: int = Field(
+            16, ge=0, description="hand shapes from the fingertip-triangle database tried first (0: the pre-shape grid only)"
+        )
+        arm_solutions: int = Field(2, ge=1, le=8, description="analytic arm solutions tried per palm pose, nearest home first")
+        max_restarts: int = Field(16, ge=1, description="starts per side")
+        time_budget_s: float = Field(1.0, gt=0, description="per side and query")
 
-    def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator) -> Iterator[np.ndarray]:
+    def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
         import ur_analytic_ik
 
         X, Y = _ur_frames(pb.kin, pb.side)
         Xi, Yi = np.linalg.inv(X), np.linalg.inv(Y)
-        for fingers, T_w3_goal in palm_goals(pb):
+        for fingers, T_w3_goal in hand_goals(pb, self.config.database_matches):
             cands = []
             for qa in ur_analytic_ik.ur5.inverse_kinematics(Xi @ T_w3_goal @ Yi):
                 qa = _wrap_into(qa, pb.lo[:6], pb.hi[:6], x_home[:6])
                 if qa is not None:
                     cands.append(qa)
             cands.sort(key=lambda qa: float(np.abs(qa - x_home[:6]).sum()))
+            n = 0
             for qa in cands:
-                yield np.concatenate([qa, fingers])
+                x = np.concatenate([qa, fingers])
+                if world is not None and world.arm_collides(pb, x):
+                    continue  # the arm folds onto itself: LM would not undo that
+                yield x
+                n += 1
+                if n >= self.config.arm_solutions:
+                    break
 
     def descend(self, pb, x0, deadline):
         return _dls_descend(pb, x0, deadline, self.config.max_iterations, self.config.damping, self.config, lm=True)
+
+
+def hand_goals(pb: SideProblem, k: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Palm goals from the ``k`` database shapes nearest to the contacts and from the
+    pre-shape grid, as (finger joints (12,), wrist_3 pose (4,4)), best first: by the Kabsch
+    residual plus how deep the palm and wrist would sit in the object or table."""
+    from .handdb import hand_database
+
+    db = hand_database(pb.kin.urdf, pb.side)
+    _, ix = db.nearest(pb.targets.points, pb.inward, k) if k > 0 else (None, [])
+    shapes = [(db.fingers[j], db.points[j], db.pads[j]) for j in ix]
+    palm_to_w3 = _palm_to_wrist3(pb.kin, pb.side)
+    b = np.vstack([pb.targets.points, pb.targets.points + PAD_LEVER_M * pb.inward])
+    scored = []
+    for n, (fingers, a) in enumerate(
+        [(f, np.vstack([P, P + PAD_LEVER_M * Z])) for f, P, Z in shapes]
+        + [(fingers, a) for fingers, a, _ in _preshapes(pb.kin, pb.side)]
+    ):
+        R, t = kabsch(a, b)
+        residual = float(np.sum((a @ R.T + t - b) ** 2))
+        T_palm = _pose(t, R)
+        pen = pb.clearance.rigid_penetration(T_palm) if pb.clearance is not None else 0.0
+        scored.append((residual + PENETRATION_WEIGHT * pen**2, n, fingers, T_palm @ palm_to_w3))
+    for _, _, fingers, goal in sorted(scored, key=lambda s: (s[0], s[1])):
+        yield np.clip(fingers, pb.lo[6:], pb.hi[6:]), goal
+
+
+PENETRATION_WEIGHT = 10.0  # m^2 of fit residual per m^2 of palm penetration when ranking palm goals
+
+
+def _palm_to_wrist3(kin: Kinematics, side: str) -> np.ndarray:
+    return _preshapes(kin, side)[0][2]
 
 
 def palm_goals(pb: SideProblem) -> Iterator[tuple[np.ndarray, np.ndarray]]:

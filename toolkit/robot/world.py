@@ -133,36 +133,42 @@ def convex_decomposition(mesh, **vhacd_args) -> list[tuple[np.ndarray, np.ndarra
     return parts
 
 
+def interior_occupancy(mesh, lo: np.ndarray, pitch: float, shape) -> np.ndarray:
+    """(nx, ny, nz) bool: is the grid node ``lo + pitch * (i, j, k)`` inside the closed
+    ``mesh``?  One ray cast along +z per column, parity of the crossings below each node."""
+    shape = tuple(int(s) for s in shape)
+    xs = lo[0] + pitch * np.arange(shape[0])
+    ys = lo[1] + pitch * np.arange(shape[1])
+    zs = lo[2] + pitch * np.arange(shape[2])
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    # a tiny irrational offset keeps the rays off edges and vertices of axis-aligned meshes
+    ox = gx.ravel() + pitch * 1.234567e-3
+    oy = gy.ravel() + pitch * 2.345678e-3
+    origins = np.c_[ox, oy, np.full(ox.size, mesh.bounds[0][2] - 1.0)]
+    dirs = np.tile([0.0, 0.0, 1.0], (ox.size, 1))
+    locs, ray_idx, _ = mesh.ray.intersects_location(origins, dirs, multiple_hits=True)
+    occ = np.zeros(shape, dtype=bool)
+    order = np.argsort(ray_idx, kind="stable")
+    ray_idx, hz = ray_idx[order], locs[order, 2]
+    bounds = np.searchsorted(ray_idx, np.arange(ox.size + 1))
+    for r in np.nonzero(np.diff(bounds))[0]:
+        h = np.sort(hz[bounds[r] : bounds[r + 1]])
+        if h.size < 2:
+            continue
+        below = np.searchsorted(h, zs)  # crossings below each node
+        occ.flat[r * shape[2] : (r + 1) * shape[2]] = (below % 2) == 1
+    return occ
+
+
 class _InteriorGrid:
-    """Occupancy of a closed mesh's interior on a regular grid (ray casts along +z, one per
-    column, parity of the crossings above each cell centre)."""
+    """Occupancy of a closed mesh's interior on a regular grid (:func:`interior_occupancy`)."""
 
     def __init__(self, mesh, pitch: float = GRID_PITCH_M):
         lo, hi = mesh.bounds
         self.lo = lo - pitch
         shape = np.ceil((hi - lo + 2 * pitch) / pitch).astype(int) + 1
         self.pitch = pitch
-        xs = self.lo[0] + pitch * np.arange(shape[0])
-        ys = self.lo[1] + pitch * np.arange(shape[1])
-        zs = self.lo[2] + pitch * np.arange(shape[2])
-        gx, gy = np.meshgrid(xs, ys, indexing="ij")
-        # a tiny irrational offset keeps the rays off edges and vertices of axis-aligned meshes
-        ox = gx.ravel() + pitch * 1.234567e-3
-        oy = gy.ravel() + pitch * 2.345678e-3
-        origins = np.c_[ox, oy, np.full(ox.size, lo[2] - 1.0)]
-        dirs = np.tile([0.0, 0.0, 1.0], (ox.size, 1))
-        locs, ray_idx, _ = mesh.ray.intersects_location(origins, dirs, multiple_hits=True)
-        occ = np.zeros(shape, dtype=bool)
-        order = np.argsort(ray_idx, kind="stable")
-        ray_idx, hz = ray_idx[order], locs[order, 2]
-        bounds = np.searchsorted(ray_idx, np.arange(ox.size + 1))
-        for r in np.nonzero(np.diff(bounds))[0]:
-            h = np.sort(hz[bounds[r] : bounds[r + 1]])
-            if h.size < 2:
-                continue
-            below = np.searchsorted(h, zs)  # crossings below each cell centre
-            occ.flat[r * shape[2] : (r + 1) * shape[2]] = (below % 2) == 1
-        self.occ = occ
+        self.occ = interior_occupancy(mesh, self.lo, pitch, shape)
 
     def contains(self, pts: np.ndarray) -> np.ndarray:
         ijk = np.round((pts - self.lo) / self.pitch).astype(int)
@@ -674,3 +680,21 @@ class World:
         img = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, **k)
         rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
         return rgba[:, :, :3].copy()
+
+    # ------------------------------------------------------------------------------ execution
+    @property
+    def object_mesh(self):
+        """The loaded object's ``trimesh.Trimesh`` (world coordinates), or None."""
+        return self._object_mesh
+
+    def reset_dynamic_object(self) -> int:
+        """Put the dynamic body (:meth:`dynamic_object`) back where the loaded object is (its
+        origin at the centre of mass, world axes), at rest; returns its id."""
+        if self._dynamic_object is None:
+            raise InputError("reset_dynamic_object: no dynamic object (call dynamic_object first)")
+        mesh = self._object_mesh
+        com = np.asarray(mesh.center_mass if mesh.is_watertight else mesh.centroid, dtype=float)  # as dynamic_object
+        k = self._kw()
+        p.resetBasePositionAndOrientation(self._dynamic_object, com.tolist(), [0.0, 0.0, 0.0, 1.0], **k)
+        p.resetBaseVelocity(self._dynamic_object, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], **k)
+        return self._dynamic_object

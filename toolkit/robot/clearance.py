@@ -1,0 +1,345 @@
+"""Clearance terms for collision-aware IK: the object's signed distance on a grid and the
+hand and wrist links as spheres.
+
+The IK stage used to find fingertip solutions that put the palm or a proximal phalanx
+inside the object and only then rejected them in PyBullet (92% of the catalog triplets
+failed that way).  With these terms the solvers push those links out while they put the
+fingertips on the contacts: one residual row per sphere that comes closer than its
+clearance to the object (the distal phalanges, which touch, are exempt) or to the table.
+
+The spheres approximate the URDF collision boxes and meshes (a line of spheres along each
+box's longest side, a grid over the palm's face); the grid distance is accurate to about
+half its pitch.  Neither is the final check: every answer is still verified by PyBullet
+on the exact geometry, with its own margin.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from .description import SIDES
+
+SDF_PITCH_M = 0.005  # grid pitch of the object's signed distance
+SDF_PAD_M = 0.06  # the grid reaches this far outside the object's bounds
+HAND_LINKS = ("hand_support", "palm_link") + tuple(f"link_{k}.0" for k in range(16)) + tuple(f"link_{k}.0_tip" for k in (3, 7, 11, 15))
+WRIST_LINKS = ("wrist_1_link", "wrist_2_link", "wrist_3_link")
+RIGID_LINKS = ("palm_link", "hand_support", "wrist_3_link")  # fixed to the palm
+EDGE_STEP_M = 0.01  # spacing of the edge points of a box
+TOUCH_DEPTH_M = 0.003  # the distal phalanges' spheres may sink this far into the object
+
+
+@dataclass(frozen=True)
+class SignedDistance:
+    """Signed distance to a mesh on a regular grid (negative inside), trilinear between nodes.
+
+    Built from the interior occupancy (ray parity) by two Euclidean distance transforms;
+    a mesh that is not closed is treated as a shell one pitch thick."""
+
+    lo: np.ndarray  # (3,) world position of node (0, 0, 0)
+    pitch: float
+    values: np.ndarray  # (nx, ny, nz) metres
+
+    @classmethod
+    def from_mesh(cls, mesh, pitch: float = SDF_PITCH_M, pad: float = SDF_PAD_M) -> "SignedDistance":
+        return _sdf_cached(_mesh_key(mesh), mesh, float(pitch), float(pad))
+
+    def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance (m,), gradient (m, 3)) at ``pts`` (m, 3); outside the grid the distance
+        grows with the distance to the grid's box (the gradient points away from it)."""
+        g = (np.asarray(pts, float) - self.lo) / self.pitch
+        hi = np.array(self.values.shape) - 1
+        gc = np.clip(g, 0, hi - 1e-9)
+        i0 = np.floor(gc).astype(int)
+        f = gc - i0
+        V = self.values
+        x0, y0, z0 = i0[:, 0], i0[:, 1], i0[:, 2]
+        c = np.empty((len(g), 2, 2, 2))
+        for a in (0, 1):
+            for b in (0, 1):
+                for e in (0, 1):
+                    c[:, a, b, e] = V[x0 + a, y0 + b, z0 + e]
+        fx, fy, fz = f[:, 0:1, None], f[:, 1], f[:, 2]
+        cx = c[:, 0] * (1 - fx) + c[:, 1] * fx  # (m, 2, 2) over (y, z)
+        cxy = cx[:, 0] * (1 - fy[:, None]) + cx[:, 1] * fy[:, None]  # (m, 2) over z
+        d = cxy[:, 0] * (1 - fz) + cxy[:, 1] * fz
+        # gradient of the trilinear interpolant
+        dx = (c[:, 1] - c[:, 0])  # (m, 2, 2)
+        dxy = dx[:, 0] * (1 - fy[:, None]) + dx[:, 1] * fy[:, None]
+        gx = dxy[:, 0] * (1 - fz) + dxy[:, 1] * fz
+        dy = cx[:, 1] - cx[:, 0]  # (m, 2) over z
+        gy = dy[:, 0] * (1 - fz) + dy[:, 1] * fz
+        gz = cxy[:, 1] - cxy[:, 0]
+        grad = np.stack([gx, gy, gz], axis=1) / self.pitch
+        out = g - gc  # grid units outside the box, per axis
+        far = np.linalg.norm(out, axis=1)
+        if np.any(far > 0):
+            m = far > 0
+            d[m] += far[m] * self.pitch
+            grad[m] = out[m] / far[m, None]
+        return d, grad
+
+
+def _mesh_key(mesh) -> tuple:
+    v = np.asarray(mesh.vertices)
+    return (len(v), len(mesh.faces), float(v.sum()), float((v * v).sum()))
+
+
+_SDF_MEMO: dict = {}
+
+
+def _sdf_cached(key, mesh, pitch, pad) -> SignedDistance:
+    k = (key, pitch, pad)
+    if k not in _SDF_MEMO:
+        if len(_SDF_MEMO) > 16:
+            _SDF_MEMO.clear()
+        _SDF_MEMO[k] = _build_sdf(mesh, pitch, pad)
+    return _SDF_MEMO[k]
+
+
+def _build_sdf(mesh, pitch: float, pad: float) -> SignedDistance:
+    from .world import interior_occupancy
+
+    lo = np.asarray(mesh.bounds[0], float) - pad
+    hi = np.asarray(mesh.bounds[1], float) + pad
+    shape = np.ceil((hi - lo) / pitch).astype(int) + 1
+    inside = interior_occupancy(mesh, lo, pitch, shape) if mesh.is_watertight else None
+    if inside is None or not inside.any():
+        # a shell: the cells the surface passes through (dense surface samples)
+        n = int(min(2_000_000, max(20_000, mesh.area / pitch**2 * 8)))
+        pts = mesh.sample(n)
+        ijk = np.clip(np.round((pts - lo) / pitch).astype(int), 0, shape - 1)
+        inside = np.zeros(shape, dtype=bool)
+        inside[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+    out_d = ndimage.distance_transform_edt(~inside, sampling=pitch)
+    in_d = ndimage.distance_transform_edt(inside, sampling=pitch)
+    # node-to-node distances put the surface half a pitch from the cells on either side
+    values = np.where(inside, -(in_d - 0.5 * pitch), out_d - 0.5 * pitch)
+    return SignedDistance(lo, pitch, values)
+
+
+# --------------------------------------------------------------------------- link spheres
+@dataclass(frozen=True)
+class LinkSpheres:
+    """Spheres fixed to links: ``links[k]`` names the link of sphere k, ``centres`` (m, 3)
+    in that link's frame, ``radii`` (m,)."""
+
+    links: tuple[str, ...]
+    centres: np.ndarray
+    radii: np.ndarray
+
+
+def _box_spheres(size: np.ndarray, origin_xyz: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres covering a box: radius half its thinnest side, centres on the mid-plane of the
+    thinnest side, spaced by the radius over the other two (a line for a finger phalanx,
+    a grid for the palm); plus points of radius 0 along the twelve edges, at most
+    EDGE_STEP_M apart, which the inscribed spheres leave uncovered by up to 4 mm."""
+    size = np.asarray(size, float)
+    thin = int(np.argmin(size))
+    r = size[thin] / 2
+    others = [k for k in range(3) if k != thin]
+    axes = []
+    for k in others:
+        half = max(size[k] / 2 - r, 0.0)
+        n = max(1, int(np.ceil(2 * half / r)) + 1)
+        axes.append(np.linspace(-half, half, n))
+    a, b = np.meshgrid(*axes, indexing="ij")
+    local = np.zeros((a.size, 3))
+    local[:, others[0]], local[:, others[1]] = a.ravel(), b.ravel()
+    edges = []
+    h = size / 2
+    for k in range(3):  # edges parallel to axis k
+        n = max(2, int(np.ceil(size[k] / EDGE_STEP_M)) + 1)
+        t = np.linspace(-h[k], h[k], n)
+        j, l = [m for m in range(3) if m != k]
+        for sj in (-1, 1):
+            for sl in (-1, 1):
+                e = np.zeros((n, 3))
+                e[:, k], e[:, j], e[:, l] = t, sj * h[j], sl * h[l]
+                edges.append(e)
+    local = np.vstack([local] + edges)
+    radii = np.concatenate([np.full(a.size, r), np.zeros(len(local) - a.size)])
+    return local @ R.T + origin_xyz, radii
+
+
+def _rpy(rpy) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("xyz", rpy).as_matrix()
+
+
+@lru_cache(maxsize=4)
+def link_spheres(urdf: str, side: str) -> LinkSpheres:
+    """Spheres of one side's hand and wrist links from the URDF's collision geometry."""
+    import trimesh
+
+    from .urdf import resolved_urdf
+
+    root = ET.parse(resolved_urdf(urdf)).getroot()
+    wanted = {f"{side}_{n}" for n in HAND_LINKS + WRIST_LINKS}
+    names, cs, rs = [], [], []
+    for link in root.findall("link"):
+        name = link.get("name")
+        if name not in wanted:
+            continue
+        for col in link.findall("collision"):
+            geo = col.find("geometry")[0]
+            o = col.find("origin")
+            xyz = np.array([float(v) for v in (o.get("xyz", "0 0 0") if o is not None else "0 0 0").split()])
+            R = _rpy([float(v) for v in (o.get("rpy", "0 0 0") if o is not None else "0 0 0").split()])
+            if geo.tag == "box":
+                c, r = _box_spheres(np.array([float(v) for v in geo.get("size").split()]), xyz, R)
+            elif geo.tag == "sphere":
+                c, r = xyz[None], np.array([float(geo.get("radius"))])
+            elif geo.tag == "cylinder":
+                rad, length = float(geo.get("radius")), float(geo.get("length"))
+                zs = np.linspace(-max(length / 2 - rad, 0), max(length / 2 - rad, 0), max(1, int(np.ceil(length / rad))))
+                c = (np.c_[np.zeros_like(zs), np.zeros_like(zs), zs]) @ R.T + xyz
+                r = np.full(len(zs), rad)
+            elif geo.tag == "mesh":
+                m = trimesh.load(Path(geo.get("filename")), force="mesh")
+                scale = np.array([float(v) for v in geo.get("scale", "1 1 1").split()])
+                v = np.asarray(m.vertices) * scale
+                box_lo, box_hi = v.min(axis=0), v.max(axis=0)
+                c, r = _box_spheres(box_hi - box_lo, R @ ((box_lo + box_hi) / 2) + xyz, R)
+            else:
+                continue
+            names += [name] * len(c)
+            cs.append(c)
+            rs.append(r)
+    if not names:
+        raise ValueError(f"{urdf}: no collision geometry for the {side} hand")
+    return LinkSpheres(tuple(names), np.vstack(cs), np.concatenate(rs))
+
+
+@dataclass
+class Clearance:
+    """The clearance residual of one side: rows ``w * (r_k + clearance - distance_k)`` for
+    the spheres closer than their clearance to the object (touching links exempt) or to the
+    table top, with their Jacobians over the side's joints."""
+
+    kin: object  # Kinematics
+    side: str
+    sdf: SignedDistance | None
+    table_z: float | None
+    touch_links: frozenset[str]
+    clearance_m: float = 0.004
+    weight: float = 1.0
+
+    def __post_init__(self):
+        sp = link_spheres(self.kin.urdf, self.side)
+        m = self.kin.model
+        names = sorted(set(sp.links))
+        self.frame_ids = [int(m.getFrameId(n)) for n in names]
+        bad = [n for n, f in zip(names, self.frame_ids) if f >= m.nframes]
+        if bad:
+            raise ValueError(f"{self.kin.urdf}: no frames {bad}")
+        pos = {n: i for i, n in enumerate(names)}
+        self.sphere_link = np.array([pos[n] for n in sp.links])
+        self.centres = sp.centres
+        self.radii = sp.radii
+        # the fingertip spheres touch the object; the distal phalanges may sink in a little
+        # (the PyBullet check allows 5 mm); every other link keeps the clearance
+        self.object_ok = np.array([not n.endswith("_tip") for n in sp.links])
+        self.object_need = sp.radii + np.where(
+            [n in self.touch_links for n in sp.links], -TOUCH_DEPTH_M, self.clearance_m
+        )
+        self.link_names = names
+        # spheres of the links fixed to the palm, in the palm frame (for scoring palm poses)
+        q = self.kin.clip(np.zeros(self.kin.nq))
+        self.kin.update(q)
+        Pp, Rp = self.kin.frame_pose(self.kin.palm_frames[self.side])
+        rigid = [f"{self.side}_{n}" for n in RIGID_LINKS]
+        rows, cs = [], []
+        for li, n in enumerate(names):
+            if n in rigid:
+                p, R = self.kin.frame_pose(self.frame_ids[li])
+                k = np.flatnonzero(self.sphere_link == li)
+                rows.append(k)
+                cs.append((self.centres[k] @ R.T + p - Pp) @ Rp)
+        k = np.concatenate(rows)
+        self._rigid_rows, self._rigid_centres = k, np.vstack(cs)
+        # a bounding sphere per link (centre of its spheres' box, radius to the farthest one)
+        self._bound_c = np.empty((len(names), 3))
+        self._bound_r = np.empty(len(names))
+        for li in range(len(names)):
+            k = np.flatnonzero(self.sphere_link == li)
+            c = 0.5 * (self.centres[k].min(axis=0) + self.centres[k].max(axis=0))
+            self._bound_c[li] = c
+            self._bound_r[li] = float((np.linalg.norm(self.centres[k] - c, axis=1) + self.radii[k]).max())
+
+    def rigid_penetration(self, T_palm: np.ndarray) -> float:
+        """Deepest violation of the palm, hand support and wrist spheres with the palm at
+        ``T_palm`` (4, 4) (the fingers do not matter for these links)."""
+        C = self._rigid_centres @ T_palm[:3, :3].T + T_palm[:3, 3]
+        pen, _ = self.penetration(C, self._rigid_rows)
+        return float(pen.max()) if len(pen) else 0.0
+
+    def link_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P (l, 3), R (l, 3, 3)) of the sphere links at the kinematics' current state."""
+        oMf = self.kin.data.oMf
+        P = np.array([oMf[f].translation for f in self.frame_ids])
+        R = np.array([oMf[f].rotation for f in self.frame_ids])
+        return P, R
+
+    def penetration(self, C: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per sphere (m,): how far inside its clearance it is (>= 0), and the gradient of the
+        distance (m, 3), which points out; object and table, whichever is worse.  ``rows``:
+        which spheres the centres ``C`` are (default: all, in order)."""
+        rows = np.arange(len(self.radii)) if rows is None else rows
+        pen = np.zeros(len(C))
+        dirs = np.zeros((len(C), 3))
+        if self.sdf is not None:
+            k = np.flatnonzero(self.object_ok[rows])
+            d, g = self.sdf.query(C[k])
+            pen[k] = np.maximum(self.object_need[rows][k] - d, 0.0)
+            dirs[k] = g  # the interpolant's own gradient, so the Jacobian is its exact derivative
+        if self.table_z is not None:
+            pt = np.maximum(self.radii[rows] + self.clearance_m - (C[:, 2] - self.table_z), 0.0)
+            w = pt > pen
+            pen[w] = pt[w]
+            dirs[w] = (0.0, 0.0, 1.0)
+        return pen, dirs
+
+    def near_spheres(self, P: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Indices of the spheres of links whose bounding sphere comes within its clearance of
+        the object or the table (the others cannot be in violation)."""
+        B = np.einsum("lij,lj->li", R, self._bound_c) + P
+        near = np.zeros(len(P), dtype=bool)
+        if self.sdf is not None:
+            near |= self.sdf.query(B)[0] < self._bound_r + self.clearance_m
+        if self.table_z is not None:
+            near |= B[:, 2] - self.table_z < self._bound_r + self.clearance_m
+        return np.flatnonzero(near[self.sphere_link])
+
+    def residual(self, dofs: np.ndarray, jac: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Rows of the spheres in violation (after ``kin.update(q, jacobians=jac)``)."""
+        P, R = self.link_poses()
+        rows = self.near_spheres(P, R)
+        L = self.sphere_link[rows]
+        C = np.einsum("mij,mj->mi", R[L], self.centres[rows]) + P[L]
+        pen, dirs = self.penetration(C, rows)
+        act = np.flatnonzero(pen > 0)
+        r = self.weight * pen[act]
+        if not jac:
+            return r, None
+        if not len(act):
+            return r, np.zeros((0, len(dofs)))
+        La = L[act]
+        links = np.unique(La)
+        Jl = np.empty((len(self.frame_ids), 6, len(dofs)))
+        for li in links:
+            Jl[li] = self.kin.frame_jacobian(self.frame_ids[li])[:, dofs]
+        D = dirs[act]
+        lever = C[act] - P[La]
+        # d(pen)/dq = -dir . (v + w x lever) = -dir . v + (dir x lever) . w
+        J = -np.einsum("mk,mkn->mn", D, Jl[La, :3]) + np.einsum("mk,mkn->mn", np.cross(D, lever), Jl[La, 3:])
+        return r, self.weight * J
+
+
+__all__ = ["Clearance", "LinkSpheres", "SignedDistance", "link_spheres", "SIDES"]

@@ -1,0 +1,107 @@
+"""A database of the hand's own fingertip triangles, for IK starts that fit the contacts.
+
+Each finger's contact point and pad normal depend on its four joints only, in the palm
+frame.  Sampling every used finger on its own and combining the samples gives a large
+set of hand configurations for the price of a few thousand forward kinematics per finger.
+Each configuration is described by features that do not change when the hand moves
+rigidly: the triangle of its three contacts and the pad normals, in the triangle's own
+frame.  A contact triplet is described the same way (pads facing into the surface), so
+the nearest configurations in a k-d tree are the hand shapes that can touch it; the
+palm pose that puts them there is a Kabsch fit.  This replaces a fixed grid of
+pre-shapes, which matched few of the catalog's triplets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .description import FINGERS
+
+PER_FINGER = 3000  # forward-kinematics samples per finger
+COMBINATIONS = 120_000  # (thumb, index, middle) combinations kept in the tree
+NORMAL_WEIGHT_M = 0.03  # metres of feature distance per unit of pad-normal difference
+D_MIN_M = 0.02  # fingertip contacts closer than this are not a precision grasp
+D_MIN_INDEX_MIDDLE_M = 0.035  # index and middle side by side touch below this
+
+
+def triangle_features(P: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """(m, 12) features of m triangles: P (m, 3, 3) contact points and Z (m, 3, 3) pad normals
+    (rows thumb, index, middle).  Frame: origin at the thumb, x towards the index, z normal
+    to the triangle; features (|ti|, middle x, middle y, the three normals in that frame
+    times NORMAL_WEIGHT_M)."""
+    t, i, m = P[:, 0], P[:, 1], P[:, 2]
+    x = i - t
+    dti = np.linalg.norm(x, axis=1)
+    x = x / np.maximum(dti, 1e-12)[:, None]
+    z = np.cross(x, m - t)
+    z = z / np.maximum(np.linalg.norm(z, axis=1), 1e-12)[:, None]
+    y = np.cross(z, x)
+    F = np.stack([x, y, z], axis=1)  # (m, 3 axes, 3)
+    mt = m - t
+    mx, my = (F[:, 0] * mt).sum(axis=1), (F[:, 1] * mt).sum(axis=1)
+    zn = np.einsum("mak,mfk->mfa", F, Z).reshape(len(P), 9)  # normals in the frame
+    return np.column_stack([dti, mx, my, NORMAL_WEIGHT_M * zn])
+
+
+@dataclass
+class HandDatabase:
+    """Hand configurations of one side: ``fingers`` (n, 12) joint values (thumb, index,
+    middle; 4 each), ``points`` / ``pads`` (n, 3, 3) contact points and pad normals in
+    the palm frame, and a k-d tree over their :func:`triangle_features`."""
+
+    side: str
+    fingers: np.ndarray
+    points: np.ndarray
+    pads: np.ndarray
+    tree: object
+
+    def nearest(self, points: np.ndarray, inward: np.ndarray, k: int = 12) -> tuple[np.ndarray, np.ndarray]:
+        """(distances (k,), indices (k,)) of the configurations nearest to touching
+        ``points`` (3, 3) with pads along ``inward`` (3, 3)."""
+        f = triangle_features(points[None], inward[None])[0]
+        d, ix = self.tree.query(f, k=min(k, len(self.fingers)))
+        return np.atleast_1d(d), np.atleast_1d(ix)
+
+
+@lru_cache(maxsize=4)
+def hand_database(urdf: str, side: str, seed: int = 0) -> HandDatabase:
+    """The database of ``side`` (built once per process, about 0.3 s)."""
+    from scipy.spatial import cKDTree
+
+    from .kinematics import load_kinematics
+
+    kin = load_kinematics(urdf)
+    rng = np.random.default_rng(seed)
+    q = kin.clip(np.zeros(kin.nq))
+    palm = kin.palm_frames[side]
+    per = {}
+    for f in FINGERS:
+        dofs = kin.finger_dofs[(side, f)]
+        lo, hi = kin.lower[dofs], kin.upper[dofs]
+        # the fingers flex, they do not bend backwards: sample the flexion joints from 0
+        lo = np.where(np.arange(4) > 0, np.maximum(lo, 0.0), lo) if f != "thumb" else lo
+        J = lo + rng.random((PER_FINGER, 4)) * (hi - lo)
+        pts, zs = np.empty((PER_FINGER, 3)), np.empty((PER_FINGER, 3))
+        fid = kin.frames[(side, f)]
+        for n in range(PER_FINGER):
+            q[dofs] = J[n]
+            kin.update(q)
+            Pp, Rp = kin.frame_pose(palm)
+            p, R = kin.frame_pose(fid)
+            pts[n] = Rp.T @ (p - Pp)
+            zs[n] = Rp.T @ R[:, 2]
+        q[dofs] = 0.0
+        per[f] = (J, pts, zs)
+    n = COMBINATIONS * 2
+    pick = [rng.integers(PER_FINGER, size=n) for _ in FINGERS]
+    P = np.stack([per[f][1][k] for f, k in zip(FINGERS, pick)], axis=1)
+    Z = np.stack([per[f][2][k] for f, k in zip(FINGERS, pick)], axis=1)
+    d = lambda a, b: np.linalg.norm(P[:, a] - P[:, b], axis=1)  # noqa: E731
+    ok = (d(0, 1) >= D_MIN_M) & (d(0, 2) >= D_MIN_M) & (d(1, 2) >= D_MIN_INDEX_MIDDLE_M)
+    keep = np.flatnonzero(ok)[:COMBINATIONS]
+    fingers = np.concatenate([per[f][0][k[keep]] for f, k in zip(FINGERS, pick)], axis=1)
+    P, Z = P[keep], Z[keep]
+    return HandDatabase(side, fingers, P, Z, cKDTree(triangle_features(P, Z)))

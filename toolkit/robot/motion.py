@@ -1,0 +1,214 @@
+"""From the home configuration to the grasp: the motion the planners are asked for.
+
+The path of a grasp has four parts (both arms move at once):
+
+1. at home, the fingers change from their home shape to the pre-grasp opening (the grasp's
+   finger joints opened by ``open_rad``; the ring finger stays tucked);
+2. the two arms, fingers held open, from home to the pre-grasp pose: each palm
+   ``retreat_m`` back from its contacts.  This is the planner's problem, in the 12 arm
+   joints, with every link kept clear of the object, the table and each other;
+3. the final approach, a straight joint-space line to the grasp pose, fingers open;
+4. the fingers close onto the contacts.
+
+Only in parts 3 and 4 may the touching phalanges meet the object.  Every segment of the
+assembled path is re-checked so that no link moves more than 1 cm between two checks.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from .description import FINGERS, SIDES
+
+TRANSIT_MARGIN_M = 0.0  # clearance of every link during transit (touching is a collision)
+APPROACH_MARGIN_M = 0.0
+
+
+class MotionConfig(BaseModel):
+    """How the grasp is approached (the ``motion:`` parameters of a planner block are not
+    these: they belong to the robot stage and have defaults that suit the Allegro hand)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    retreat_m: float = Field(0.05, ge=0.0, le=0.3, description="pre-grasp palm distance back from the grasp")
+    open_rad: float = Field(0.35, ge=0.0, le=1.0, description="finger flexion opened for the approach")
+    recheck_step_m: float = Field(0.01, gt=0, description="largest link motion between two checks of the path")
+
+
+@dataclass
+class MotionOutcome:
+    success: bool
+    waypoints: np.ndarray  # (k, n) RobotModel order; first = home, last = grasp
+    reason: str = ""
+    planning_ms: float = 0.0
+    n_checks: int = 0
+    path_length_rad: float = 0.0
+    planner_result: object = None
+    extras: dict = field(default_factory=dict)
+
+
+class GraspMotion:
+    """Builds and checks the approach of one grasp with a planner strategy."""
+
+    def __init__(self, world, model, kin, order, planner, config: MotionConfig | None = None):
+        self.world, self.model, self.kin, self.order = world, model, kin, order
+        self.planner = planner
+        self.config = config or MotionConfig()
+        self.arm_idx = np.concatenate([model.indices(model.arm_joints[s]) for s in SIDES])
+        self.used_finger_idx = {
+            s: {f: model.indices(model.finger_joints[s][f]) for f in FINGERS} for s in SIDES
+        }
+        frames = []
+        m = kin.model
+        for s in SIDES:
+            for n in ("upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link", "palm_link"):
+                frames.append(m.getFrameId(f"{s}_{n}"))
+            for k in (3, 7, 11, 15):
+                frames.append(m.getFrameId(f"{s}_link_{k}.0_tip"))
+        self._disp_frames = [int(f) for f in frames]
+        self._fk_memo: dict[bytes, np.ndarray] = {}
+        self.checks = 0
+
+    # ------------------------------------------------------------------ checks
+    def valid_transit(self, q_model: np.ndarray) -> bool:
+        self.checks += 1
+        return not self.world.in_collision(q_model, margin=TRANSIT_MARGIN_M)
+
+    def valid_approach(self, q_model: np.ndarray) -> bool:
+        self.checks += 1
+        return not self.world.in_collision(q_model, allowed_object_links=self.world.touch_links, margin=APPROACH_MARGIN_M)
+
+    def _points(self, q_model: np.ndarray) -> np.ndarray:
+        """Positions of the displacement frames; the last two configurations are remembered
+        (the re-check measures consecutive pairs)."""
+        key = np.asarray(q_model, float).tobytes()
+        hit = self._fk_memo.get(key)
+        if hit is not None:
+            return hit
+        self.kin.update(self.order.to_kin(q_model))
+        oMf = self.kin.data.oMf
+        pts = np.array([oMf[f].translation for f in self._disp_frames])
+        if len(self._fk_memo) >= 2:
+            self._fk_memo.pop(next(iter(self._fk_memo)))
+        self._fk_memo[key] = pts
+        return pts
+
+    def displacement(self, qa: np.ndarray, qb: np.ndarray) -> float:
+        """Largest motion (m) of the arm links, palms and fingertips between two configurations."""
+        return float(np.linalg.norm(self._points(qa) - self._points(qb), axis=1).max())
+
+    # ------------------------------------------------------------------ poses
+    def pregrasp_fingers(self, q_grasp: np.ndarray) -> np.ndarray:
+        """q_grasp with the used fingers' flexion joints opened by ``open_rad`` (abduction and
+        thumb rotation kept), inside the joint limits."""
+        q = q_grasp.copy()
+        for s in SIDES:
+            for f in FINGERS:
+                idx = self.used_finger_idx[s][f][1:]  # flexion joints (the first is spread / rotation)
+                q[idx] = np.clip(q[idx] - self.config.open_rad, self.model.lower[idx], self.model.upper[idx])
+        return q
+
+    def retreat(self, q_open: np.ndarray) -> np.ndarray | None:
+        """The arms moved so each palm is ``retreat_m`` back from its grasp pose, away from its
+        contacts (analytic UR5 IK nearest the grasp's arm joints); None if no retreat is valid."""
+        from .ik import _ur_frames, _wrap_into
+
+        import ur_analytic_ik
+
+        d = self.config.retreat_m
+        if d <= 0:
+            return q_open.copy()
+        q_kin = self.order.to_kin(q_open)
+        self.kin.update(q_kin)
+        for frac in (1.0, 0.6, 0.3):
+            out = q_kin.copy()
+            ok = True
+            for s in SIDES:
+                palm = self.kin.frame_pose(self.kin.palm_frames[s])[0]
+                tips = np.array([self.kin.frame_pose(self.kin.frames[(s, f)])[0] for f in FINGERS])
+                back = palm - tips.mean(axis=0)
+                back /= max(np.linalg.norm(back), 1e-9)
+                T = self.kin.pose_of(q_kin, f"{s}_wrist_3_link")
+                T[:3, 3] += frac * d * back
+                X, Y = _ur_frames(self.kin, s)
+                arm = self.kin.arm_dofs[s]
+                best = None
+                for qa in ur_analytic_ik.ur5.inverse_kinematics(np.linalg.inv(X) @ T @ np.linalg.inv(Y)):
+                    qa = _wrap_into(qa, self.kin.lower[arm], self.kin.upper[arm], q_kin[arm])
+                    if qa is not None and (best is None or np.abs(qa - q_kin[arm]).max() < np.abs(best - q_kin[arm]).max()):
+                        best = qa
+                if best is None or np.abs(best - q_kin[arm]).max() > 1.0:  # another arm branch: no
+                    ok = False
+                    break
+                out[arm] = best
+                self.kin.update(q_kin)
+            if ok:
+                q = self.order.to_model(out)
+                if self.valid_transit(q):
+                    return q
+        return None
+
+    # ------------------------------------------------------------------ the path
+    def plan(self, q_grasp: np.ndarray, seed: int = 0) -> MotionOutcome:
+        from ..planning.base import PlanProblem
+        from ..planning.path import recheck
+
+        t0 = time.perf_counter()
+        self.checks = 0
+        home = self.model.home.copy()
+        q_grasp = np.asarray(q_grasp, float)
+        q_open = self.pregrasp_fingers(q_grasp)
+        q_home_open = home.copy()
+        # the fingers open at home: the used fingers take the pre-grasp shape, the ring the grasp's
+        fing = np.setdiff1d(np.arange(len(home)), self.arm_idx)
+        q_home_open[fing] = q_open[fing]
+
+        def fail(reason: str, wp=None) -> MotionOutcome:
+            return MotionOutcome(False, np.asarray(wp if wp is not None else [home]), reason,
+                                 (time.perf_counter() - t0) * 1e3, self.checks)
+
+        if not self.valid_transit(q_home_open):
+            return fail("the fingers cannot open at home without a collision")
+        q_pre = self.retreat(q_open)
+        if q_pre is None:
+            return fail("no collision-free pre-grasp pose (palm retreat)")
+        lo, hi = self.model.lower[self.arm_idx], self.model.upper[self.arm_idx]
+
+        def valid_arms(x: np.ndarray) -> bool:
+            q = q_home_open.copy()
+            q[self.arm_idx] = x
+            return self.valid_transit(q)
+
+        def disp_arms(a: np.ndarray, b: np.ndarray) -> float:
+            qa, qb = q_home_open.copy(), q_home_open.copy()
+            qa[self.arm_idx], qb[self.arm_idx] = a, b
+            return self.displacement(qa, qb)
+
+        problem = PlanProblem(
+            start=q_home_open[self.arm_idx], goal=q_pre[self.arm_idx], lower=lo, upper=hi,
+            is_valid=valid_arms, seed=int(seed), displacement=disp_arms,
+        )
+        res = self.planner.plan(problem)
+        transit = np.repeat(q_home_open[None], len(res.waypoints), axis=0)
+        transit[:, self.arm_idx] = res.waypoints
+        if not res.success:
+            out = fail(f"transit: {res.reason}", np.vstack([home[None], transit]))
+            out.planner_result = res
+            return out
+        wp = np.vstack([home[None], transit, q_open[None], q_grasp[None]])
+        # re-check the parts the planner did not see: fingers opening, final approach, closing
+        step = self.config.recheck_step_m
+        ok, bad, n = recheck(wp[:2], self.valid_transit, self.displacement, step)
+        if not ok:
+            return fail("the fingers cannot open at home without a collision", wp)
+        ok, bad, n = recheck(wp[-3:], self.valid_approach, self.displacement, step)
+        if not ok:
+            return fail("the final approach to the grasp collides", wp)
+        diffs = np.abs(np.diff(wp, axis=0)).sum(axis=1)
+        keep = np.concatenate([[True], diffs > 1e-12])  # drop repeated configurations
+        wp = wp[keep]
+        length = float(np.linalg.norm(np.diff(wp, axis=0), axis=1).sum())
+        return MotionOutcome(True, wp, "", (time.perf_counter() - t0) * 1e3, self.checks, length, res)
