@@ -96,12 +96,14 @@ BASE = {"name": "bad", "objects": ["rugbyball"], "trials": 2, "stages": "contact
         ({"stages": "plan"}, ["bad.yaml:stages", "'plan'", "not available", "contacts, ik"]),
         ({"stages": "execute"}, ["bad.yaml:stages", "'execute'", "not available"]),
         ({"executor": {"name": "threads"}}, ["bad.yaml:executor.name", "serial", "process", "ray"]),
+        ({"executor": {"name": "process", "address": "auto"}}, ["bad.yaml:executor.address", "only executor ray"]),
+        ({"executor": {"name": "ray", "address": "10.0.0.1"}}, ["bad.yaml:executor.address", "local, auto, HOST:PORT"]),
         ({"grid": {"metric.mu": [0.3]}}, ["bad.yaml:grid.metric.mu", "pipeline.<block>.<parameter>"]),
         ({"grid": {"pipeline.metric.mu": [0.3, "x"]}}, ["bad.yaml:grid[mu=x].metric.mu"]),
     ],
     ids=["unknown-key", "unknown-ik", "unknown-sampler", "wrong-type", "wrong-param-type", "out-of-range",
          "missing-object-file", "object-unknown-key", "duplicate-variant", "variant-unknown-block", "stage-plan",
-         "stage-execute", "unknown-executor", "grid-key", "grid-value"],
+         "stage-execute", "unknown-executor", "address-not-ray", "address-format", "grid-key", "grid-value"],
 )
 def test_validate_rejects_with_one_line_naming_the_key(tmp_path, patch, needles):
     exp = write(tmp_path / "bad.yaml", {**BASE, **patch})
@@ -117,10 +119,43 @@ def test_run_rejects_before_running_anything(tmp_path):
     assert_clean_error(toolkit("validate", "broken.yaml", cwd=tmp_path), "broken.yaml", "YAML")
 
 
-@pytest.mark.skipif(__import__("importlib").util.find_spec("ray") is not None, reason="ray is installed")
+def toolkit_without_ray(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``toolkit ARGS`` as on a machine without ray (importing it fails, whether installed or not)."""
+    code = "import sys; sys.modules['ray'] = None; sys.argv = ['toolkit', *sys.argv[1:]]; from toolkit.cli import main; main()"
+    return subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
 def test_ray_without_ray_is_a_clear_error(tmp_path):
-    exp = write(tmp_path / "bad.yaml", {**BASE, "executor": {"name": "ray"}})
-    assert_clean_error(toolkit("validate", str(exp), cwd=tmp_path), "bad.yaml:executor", "pip install -e .[ray]")
+    exp = write(tmp_path / "bad.yaml", {**BASE, "executor": {"name": "ray", "address": "auto"}})
+    assert_clean_error(toolkit_without_ray("validate", str(exp), cwd=tmp_path), "bad.yaml:executor", "pip install -e .[ray]")
+    assert_clean_error(toolkit_without_ray("run", str(exp), cwd=tmp_path), "bad.yaml:executor", "pip install -e .[ray]")
+    ok = write(tmp_path / "ok.yaml", {**BASE, "name": "ok"})
+    assert_clean_error(toolkit_without_ray("run", str(ok), "--executor", "ray", cwd=tmp_path), "executor ray", "pip install -e .[ray]")
+    assert not (tmp_path / "results").exists()
+
+
+def test_ray_is_imported_only_by_the_ray_executor(tmp_path):
+    """ray takes ~0.6 s to import: validating any experiment (ray's included) and the serial and
+    process executors never import it."""
+    doc = {**GOLDEN, "name": "r", "objects": ["rugbyball"], "trials": 1, "variants": GOLDEN["variants"][:1]}
+    write(tmp_path / "s.yaml", {**doc, "output": "s"})
+    write(tmp_path / "p.yaml", {**doc, "output": "p", "executor": {"name": "process", "workers": 1}})
+    write(tmp_path / "onray.yaml", {**doc, "executor": {"name": "ray", "address": "auto"}})
+    code = (
+        "import sys, toolkit.cli, toolkit.bench, toolkit.report\n"
+        "from toolkit.experiment import load_experiment, ray_available\n"
+        "from toolkit.runner import run\n"
+        "if __name__ == '__main__':\n"
+        "    if ray_available():  # a ray experiment validates without importing ray\n"
+        "        load_experiment('onray.yaml')\n"
+        "    for f in ('s.yaml', 'p.yaml'):\n"
+        "        assert run(f, progress=False, report=False).n_run == 1\n"
+        "    print('ray' in sys.modules)\n"
+    )
+    (tmp_path / "probe.py").write_text(code)
+    p = subprocess.run([sys.executable, "probe.py"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "False"
 
 
 def test_validate_prints_the_size_of_the_run(tmp_path):
@@ -226,7 +261,7 @@ def test_golden_run_writes_the_documented_records(golden):
         assert r["ik_solver"] == "" and r["path_length"] == "" and r["lifted"] == ""
         assert float(r["t_total_ms"]) > 0 and int(r["n_points"]) > 1000 and int(r["fc_pairs"]) >= 1
         assert r["sampler"] == {"random": "random", "cross": "cross_slice"}[r["variant"]]
-        assert r["metric"] == "ferrari_canny" and r["approach"] == "closest_to_v"
+        assert r["metric"] == "ferrari_canny" and r["approach"] == "fixed_v"
     assert all(len(s) == 1 for s in seeds.values())
 
     summary = read_rows(out / "summary.csv")
@@ -356,6 +391,22 @@ def test_serial_and_process_executors_give_the_same_rows(tmp_path):
     a, b = read_rows(tmp_path / "serial" / "trials.csv"), read_rows(tmp_path / "process" / "trials.csv")
     assert len(a) == len(b) == 8
     assert untimed(a) == untimed(b)
+
+
+def test_bench_runner_prints_the_figures_of_each_executor(tmp_path):
+    import json
+
+    write(tmp_path / "b.yaml", {**GOLDEN, "name": "b", "objects": ["rugbyball"]})
+    p = toolkit("bench", "runner", "b.yaml", "--executors", "serial,process", "--trials", "2", "--workers", "2", "--json", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    rows = json.loads(p.stdout)
+    assert [(r["executor"], r["workers"], r["trials"]) for r in rows] == [("serial", 1, 4), ("process", 2, 4)]
+    for r in rows:
+        assert r["same_rows"] is True and r["succeeded"] == 4
+        assert r["e2e_s"] > r["wall_s"] > 0 and r["trial_s"] > 0 and r["speedup"] > 0
+        assert r["overhead_pct"] > -100
+    assert rows[0]["speedup"] == 1.0
+    assert not (tmp_path / "results").exists()  # its runs go to a temporary folder
 
 
 def test_ctrl_c_leaves_whole_rows_and_the_run_resumes(tmp_path):

@@ -44,7 +44,10 @@ class SearchConfig(BaseModel):
 
 
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "approach": {"name": "closest_to_v"},
+    # fixed_v, not the paper's closest_to_v: on 22 queries (11 catalog objects x 2 seeds,
+    # cross_slice, analytic IK) IK was solved for 18 with fixed_v against 14 with closest_to_v,
+    # whose PCA axis tilts on box-like objects so that one hand's extreme is next to the table.
+    "approach": {"name": "fixed_v"},
     "slicer": {"name": "planar"},
     "sampler": {"name": "cross_slice"},
     "pairing": {"name": "level_by_level"},

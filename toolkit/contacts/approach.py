@@ -97,7 +97,8 @@ class BBoxClosestToV(_Base):
 @APPROACH.register("fixed_v")
 class FixedV(_Base):
     """Approach along v itself (the line through the arm bases), ignoring the object's shape;
-    then the two directions orthogonal to it (vertical first)."""
+    then the horizontal direction orthogonal to it, then the vertical (the default: with the
+    object on a table, a horizontal axis puts both hands at its sides, clear of the table)."""
 
     class Config(StrategyConfig):
         name: Literal["fixed_v"] = "fixed_v"
@@ -109,7 +110,7 @@ class FixedV(_Base):
         if np.linalg.norm(up) < 1e-9:
             up = np.array([0.0, 1.0, 0.0]) - v[1] * v
         up /= np.linalg.norm(up)
-        axes = np.stack([v, up, np.cross(v, up)])
+        axes = np.stack([v, np.cross(up, v), up])
         o = cloud.points.mean(axis=0)
         std = ((cloud.points - o) @ axes.T).std(axis=0)
         return Approach(_orient(axes, v), o, std)
