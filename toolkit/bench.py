@@ -6,13 +6,17 @@ these machines are shared.
 
 from __future__ import annotations
 
+import os
 import resource
+import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 
 from .cloud import Cloud, estimate_normals
 from .contacts.types import SearchContext
+from .errors import ConfigError
 from .registry import APPROACH, SLICER
 from .robot.description import default_description
 
@@ -237,3 +241,148 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
                     }
                 )
     return rows
+
+
+#: the experiment ``toolkit bench runner`` runs by default
+BENCH_EXPERIMENT = Path(__file__).resolve().parents[1] / "experiments" / "quick.yaml"
+
+
+def bench_runner(
+    experiment: str | Path = BENCH_EXPERIMENT,
+    executors: tuple[str, ...] = ("serial", "process"),
+    trials: int | None = 8,
+    workers: int | None = None,
+    repeats: int = 1,
+    address: str | None = None,
+) -> list[dict]:
+    """Each executor on the same experiment, as ``toolkit run`` runs it: a fresh Python process
+    and a fresh output folder every time, executors taking turns. Per executor (medians over
+    ``repeats``):
+
+    * ``e2e_s``: the whole process (start, imports, validation, trials; no report);
+    * ``wall_s``: the trials, from the executor's start-up (pool, Ray instance) to its shutdown,
+      and ``trial_s``, the trials' own time (sum of ``t_total_ms``);
+    * ``overhead_pct``: worker time not spent in trials (:attr:`toolkit.runner.RunOutcome.overhead_pct`);
+    * ``speedup`` and ``speedup_e2e``: the first executor's (serial by default) ``wall_s`` and
+      ``e2e_s`` over this one's;
+    * ``same_rows``: every run's trials.csv equals the first executor's, timing columns aside.
+
+    ``trials`` overrides the file's (None: as written); ``workers`` and ``address`` set the
+    parallel executors' (None: the file's, else every core; ``address`` only for ray).
+    ``load_1min`` is the load average before the runs: above ~0.3 other processes share the cores
+    and the figures are not comparable. Raises ConfigError (bad file or executor name) and
+    ToolkitError (a run that failed, with its last line of stderr)."""
+    import csv
+    import tempfile
+
+    import yaml
+
+    from .experiment import _read_yaml, build_experiment
+    from .runner import EXECUTORS, KEY_COLUMNS, TIMING_COLUMNS
+
+    path = Path(experiment)
+    raw = _read_yaml(path)
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(raw).__name__}")
+    for name in executors:
+        if name not in EXECUTORS:
+            raise ConfigError(f"--executors: unknown executor {name!r}; known: {', '.join(EXECUTORS)}")
+    if trials is not None:
+        raw["trials"] = trials
+    file_spec = raw.get("executor") if isinstance(raw.get("executor"), dict) else {}
+    # objects as absolute references: the runs' files are in a temporary folder
+    raw["objects"] = [_absolute_object(o, path.resolve().parent) for o in raw.get("objects") or []]
+
+    def spec(name: str) -> dict:
+        if name == "serial":
+            return {"name": "serial"}
+        s = {"name": name, "workers": workers or file_spec.get("workers") or os.cpu_count() or 1}
+        if name == "ray" and (address or file_spec.get("address")):
+            s["address"] = address or file_spec.get("address")
+        return s
+
+    def untimed(csv_path: Path) -> dict[tuple, dict]:
+        with open(csv_path, newline="") as f:
+            return {
+                tuple(r[k] for k in KEY_COLUMNS): {k: v for k, v in r.items() if k not in TIMING_COLUMNS}
+                for r in csv.DictReader(f)
+            }
+
+    load = os.getloadavg()[0]
+    runs: dict[str, list[dict]] = {name: [] for name in executors}
+    with tempfile.TemporaryDirectory(prefix="toolkit-bench-runner-") as tmp:
+        for name in executors:  # every file is checked before anything runs
+            doc = {**raw, "executor": spec(name), "output": str(Path(tmp) / name)}
+            build_experiment(doc, path, where=str(path))
+            (Path(tmp) / f"{name}.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+        for rep in range(repeats):
+            for name in executors:
+                out = Path(tmp) / name
+                if out.exists():
+                    shutil.rmtree(out)
+                o = _run_in_fresh_process(Path(tmp) / f"{name}.yaml", Path(tmp) / f"{name}.json")
+                o["rows"] = untimed(out / "trials.csv")
+                runs[name].append(o)
+    med = lambda name, k: float(np.median([o[k] for o in runs[name] if o[k] is not None] or [np.nan]))  # noqa: E731
+    ref = executors[0]
+    rows = []
+    for name in executors:
+        first = runs[name][0]
+        rows.append(
+            {
+                "executor": name,
+                "workers": first["workers"],
+                "trials": first["n_run"],
+                "e2e_s": med(name, "e2e_s"),
+                "wall_s": med(name, "wall_s"),
+                "trial_s": med(name, "trial_s"),
+                "overhead_pct": med(name, "overhead_pct"),
+                "speedup": med(ref, "wall_s") / med(name, "wall_s"),
+                "speedup_e2e": med(ref, "e2e_s") / med(name, "e2e_s"),
+                "same_rows": all(o["rows"] == runs[ref][0]["rows"] for o in runs[name]),
+                "succeeded": first["n_success"],
+                "repeats": len(runs[name]),
+                "load_1min": load,
+            }
+        )
+    return rows
+
+
+def _absolute_object(item, base: Path):
+    """An ``objects:`` entry with a relative file path made absolute (catalog names as they are)."""
+    if isinstance(item, str):
+        return str(base / item) if (base / item).exists() else item
+    if isinstance(item, dict) and isinstance(item.get("path"), str) and (base / item["path"]).exists():
+        return {**item, "path": str(base / item["path"])}
+    return item
+
+
+def _run_in_fresh_process(experiment: Path, result: Path) -> dict:
+    """``toolkit.runner.run(experiment)`` in a new Python process (as ``toolkit run`` does, report
+    aside); its RunOutcome as a dict, with ``e2e_s``, the process's whole life."""
+    import json
+    import subprocess
+    import sys
+
+    from .errors import ToolkitError
+
+    t0 = time.perf_counter()
+    p = subprocess.run(
+        [sys.executable, "-c", _RUN_ONCE, str(experiment), str(result)], capture_output=True, text=True
+    )
+    e2e = time.perf_counter() - t0
+    if p.returncode != 0:
+        last = next((ln for ln in reversed(p.stderr.splitlines()) if ln.strip()), f"exit code {p.returncode}")
+        raise ToolkitError(f"bench runner: running {experiment.name} failed: {last}")
+    return {**json.loads(result.read_text()), "e2e_s": e2e}
+
+
+# the child of _run_in_fresh_process: argv = experiment file, where to write the outcome (JSON)
+_RUN_ONCE = """
+import dataclasses, json, sys
+from toolkit.runner import run
+o = run(sys.argv[1], progress=False, report=False)
+d = {f.name: getattr(o, f.name) for f in dataclasses.fields(o) if f.name != "output"}
+d["overhead_pct"] = o.overhead_pct
+open(sys.argv[2], "w").write(json.dumps(d))
+"""

@@ -281,6 +281,37 @@ def bench_ik(
     _emit(rows, as_json, f"IK per hand ({targets} reachable targets, success = PyBullet FK within 5 mm)")
 
 
+@bench_app.command("runner")
+def bench_runner(
+    experiment: Optional[Path] = typer.Argument(None, help="experiment file (default: experiments/quick.yaml)"),
+    executors: str = typer.Option("serial,process", help="executors, comma separated; the first is the reference"),
+    trials: Optional[int] = typer.Option(8, "--trials", min=1, help="override the file's trials per object and variant"),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="parallel executors' workers (default: the file's, else every core)"),
+    address: Optional[str] = typer.Option(None, "--address", help="ray: local | auto | HOST:PORT (default: the file's, else local)"),
+    repeats: int = typer.Option(1, "--repeats", min=1, help="runs per executor, taking turns (medians reported)"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Executors on the same experiment: wall time, runner overhead, speed-up, same rows."""
+    from .bench import BENCH_EXPERIMENT
+    from .bench import bench_runner as run
+    from .errors import ToolkitError
+
+    path = experiment if experiment is not None else BENCH_EXPERIMENT
+    names = tuple(s.strip() for s in executors.split(",") if s.strip())
+    if not names:
+        _fail("--executors: expected at least one executor name")
+    with stdout_to_stderr(True):  # PyBullet and workers print at import
+        try:
+            rows = run(path, names, trials, workers, repeats, address)
+        except ToolkitError as e:
+            _fail(str(e))
+    _emit(
+        rows, as_json,
+        f"executors on {path.name}, each in a fresh process (e2e: the whole process; wall: the trials, executor "
+        f"start-up included; speedup: {names[0]}'s over this one's; overhead: worker time outside trials)",
+    )
+
+
 def _emit(rows: list[dict], as_json: bool, title: str) -> None:
     if as_json:
         typer.echo(json.dumps(rows, indent=2))

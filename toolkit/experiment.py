@@ -31,7 +31,11 @@ Resolution rules (all documented here, relied on by :mod:`toolkit.runner`):
   share a parameter name) joined by ``,`` and prefixed by the variant's name (``dls,mu=0.3``).
   Neither ``variants`` nor ``grid``: one variant named ``default``.
 * ``executor``: ``serial`` (the default), ``process`` (``workers`` default: every core) or
-  ``ray`` (``address`` for an existing cluster; needs ``pip install -e .[ray]``).
+  ``ray`` (needs ``pip install -e .[ray]``). Ray's ``address``: ``local`` (the default: a private
+  local instance with ``workers`` CPUs, shut down at the end), ``auto`` (the cluster this machine
+  is set up for, ``RAY_ADDRESS`` or ``ray start``'s, else a private local instance) or
+  ``HOST:PORT`` / ``ray://HOST:PORT`` (that cluster, which must be running).
+  :class:`toolkit.runner.RayExecutor` has the details.
 * ``output``: default ``results/<name>``; a relative ``output`` is relative to the current
   working directory (as every path on the command line), not to the experiment file.
 * Trial seeds: trial ``t`` of an object gets ``SeedSequence(seed, spawn_key=(crc32(label), t))``,
@@ -68,17 +72,38 @@ DEFAULT_VARIANT = "default"
 _MERGED_BLOCKS = ("cloud", "search")
 _ROBOT_FAMILIES = {"ik": "ik", "plan": "planner"}  # stage -> strategy family it needs
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.=+\-,]*$")
+#: executor.address: local, auto, HOST:PORT ([IPv6]:PORT) or ray://HOST[:PORT] (Ray Client)
+_RAY_ADDRESS_RE = re.compile(r"^(local|auto|([^\s:/\[\]]+|\[[0-9A-Fa-f:.]+\]):\d+|ray://([^\s:/\[\]]+|\[[0-9A-Fa-f:.]+\])(:\d+)?)$")
 TOP_KEYS = ("name", "objects", "trials", "seed", "stages", "pipeline", "variants", "grid", "executor", "output")
 
 
 # ----------------------------------------------------------------------------- file model
+RAY_MISSING = "executor ray needs `pip install -e .[ray]` (ray is not installed)"
+
+
+def ray_available() -> bool:
+    """Whether ray can be imported, found without importing it (that takes ~0.6 s)."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec("ray") is not None
+    except ValueError:  # a module "ray" without a spec
+        return False
+
+
 class ExecutorSpec(BaseModel):
     """How trials are run (the ``executor:`` block)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
     name: Literal["serial", "process", "ray"] = "serial"
-    workers: int | None = Field(None, ge=1, description="process/ray: parallel trials (process default: every core)")
-    address: str | None = Field(None, description="ray: cluster address for ray.init (default: a local cluster)")
+    workers: int | None = Field(
+        None, ge=1, description="process/ray: parallel trials (default: every core; a Ray cluster: its CPUs)"
+    )
+    address: str | None = Field(
+        None, min_length=1,
+        description="ray: local (the default: a private local instance), auto (the running cluster, else local) "
+        "or HOST:PORT / ray://HOST:PORT",
+    )
 
 
 class ObjectSpec(BaseModel):
@@ -106,6 +131,11 @@ class ExperimentFile(BaseModel):
 
 
 # ----------------------------------------------------------------------------- resolved values
+#: most objects a process keeps loaded (ObjectRef.load), least recently used dropped first
+MAX_LOADED_OBJECTS = 32
+_LOADED: dict["ObjectRef", Any] = {}
+
+
 @dataclass(frozen=True)
 class ObjectRef:
     """An object of the experiment, resolved (not loaded): what a worker needs to load it."""
@@ -117,10 +147,19 @@ class ObjectRef:
     kind: Literal["catalog", "file"]
 
     def load(self):
-        """The :class:`~toolkit.objects.LoadedObject` (placed at the workspace point)."""
-        from .objects import load_object
+        """The :class:`~toolkit.objects.LoadedObject` (placed at the workspace point), loaded once
+        per process and then shared, as the immutable value it is: by the validation and every
+        trial of a serial run, by every trial of a worker (a file changed meanwhile is not read
+        again by that process)."""
+        obj = _LOADED.pop(self, None)
+        if obj is None:
+            from .objects import load_object
 
-        return load_object(self.ref, scale=self.scale, base_dir=Path(self.base_dir))
+            obj = load_object(self.ref, scale=self.scale, base_dir=Path(self.base_dir))
+        _LOADED[self] = obj  # most recently used last
+        while len(_LOADED) > MAX_LOADED_OBJECTS:
+            del _LOADED[next(iter(_LOADED))]
+        return obj
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"label": self.label, "ref": self.ref, "kind": self.kind}
@@ -234,11 +273,14 @@ def build_experiment(raw: Mapping[str, Any], path: Path, check_objects: bool = T
     stages = STAGES[: STAGES.index(f.stages) + 1]
     base_dir = path.resolve().parent
 
-    if f.executor.name == "ray":
-        import importlib.util
-
-        if importlib.util.find_spec("ray") is None:
-            raise ConfigError(f"{where}:executor.name: executor ray needs `pip install -e .[ray]` (ray is not installed)")
+    if f.executor.address is not None and f.executor.name != "ray":
+        raise ConfigError(f"{where}:executor.address: only executor ray takes an address (this one is {f.executor.name})")
+    if f.executor.address is not None and not _RAY_ADDRESS_RE.match(f.executor.address):
+        raise ConfigError(
+            f"{where}:executor.address: {f.executor.address!r}; expected local, auto, HOST:PORT or ray://HOST:PORT"
+        )
+    if f.executor.name == "ray" and not ray_available():
+        raise ConfigError(f"{where}:executor.name: {RAY_MISSING}")
 
     objects = _objects(f.objects, base_dir, where, check_objects, stages)
     variants = _variants(f, where, stages)

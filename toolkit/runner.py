@@ -32,9 +32,12 @@ is removed when the file is opened again. A variant whose pipeline, or an experi
 or stages, differ from ``config.resolved.yaml`` is refused (exit 2) rather than mixed.
 
 Executors (:data:`EXECUTORS`): ``serial``; ``process`` (a ``ProcessPoolExecutor`` over a
-forkserver context whose server has imported the toolkit once, so workers start warm; the
-parent writes the CSV); ``ray`` (one remote task per trial). The row of a trial depends only on
-(object, variant pipeline, seed, stages), never on the executor (timing columns aside).
+forkserver context whose server has imported and warmed up the toolkit once, while the parent
+validates the file, so every worker is forked warm); ``ray`` (one Ray task per trial, on a private local instance, the cluster
+``ray start`` set up, or one named by address; ``pip install -e .[ray]``). With both parallel
+executors the parent writes the CSV as rows come back, and workers run one OpenMP/BLAS thread
+each. The row of a trial depends only on (object, variant pipeline, seed, stages), never on the
+executor (timing columns aside). ``ray`` is imported only by the ray executor.
 """
 
 from __future__ import annotations
@@ -43,14 +46,16 @@ import csv
 import io
 import os
 import signal
+import sys
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext, suppress
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError, ToolkitError
-from .experiment import Experiment, ExecutorSpec, ObjectRef, load_experiment
+from .experiment import RAY_MISSING, Experiment, ExecutorSpec, ObjectRef, load_experiment, ray_available
 from .result import Timings
 
 COUNT_KEYS = ("slices_right", "slices_left", "triplets_right", "triplets_left", "pairs_tested", "fc_pairs", "ik_calls")
@@ -67,6 +72,9 @@ CRASH = "crash"  # failed_stage of a trial that raised
 MAX_ERROR_CHARS = 500
 #: thread pools limited to one thread in worker processes (unless already set by the user)
 WORKER_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+#: set (only) in the environment of the process executor's forkserver: importing this module there
+#: warms it up for every stage, so that the workers it forks start warm (see the end of the module)
+FORKSERVER_WARM_ENV = "TOOLKIT_FORKSERVER_WARM_UP"
 
 
 # ----------------------------------------------------------------------------- one trial
@@ -87,16 +95,8 @@ class TrialTask:
         return (self.obj.label, self.variant, str(self.trial))
 
 
-# per-process memo of immutable values: objects and pipelines are built once per worker
-_OBJECTS: dict[tuple, Any] = {}
+# per-process memo of pipelines: built once per worker (objects: ObjectRef.load() keeps its own)
 _PIPELINES: dict[str, Any] = {}
-
-
-def _cached_object(ref: ObjectRef):
-    k = (ref.ref, ref.scale, ref.base_dir)
-    if k not in _OBJECTS:
-        _OBJECTS[k] = ref.load()
-    return _OBJECTS[k]
 
 
 def _cached_pipeline(variant: str, raw: dict[str, Any]):
@@ -115,7 +115,7 @@ def run_trial(task: TrialTask) -> dict[str, str]:
     from .pipeline import run_query
 
     try:
-        obj = _cached_object(task.obj)
+        obj = task.obj.load()  # once per process and object
         pipe = _cached_pipeline(task.variant, task.pipeline)
         res = run_query(obj, pipe, seed=task.seed, stages=task.stages)
     except Exception as exc:  # recorded, and the run goes on
@@ -175,77 +175,120 @@ def crash_row(task: TrialTask, exc: BaseException | str) -> dict[str, str]:
     return row
 
 
-def _worker_init() -> None:
-    """Each worker: Ctrl-C is the parent's business (it stops the pool); heavy imports once."""
+def _worker_init(stages: tuple[str, ...] = ()) -> None:
+    """Each worker: Ctrl-C is the parent's business (it stops the pool); heavy imports once (done
+    already in a worker forked from the warm forkserver: then this costs nothing)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    warm_up()
+    warm_up(stages)
 
 
-def warm_up() -> None:
-    """Import what every trial needs (open3d ~0.7 s, the strategies), outside trial timings."""
+def warm_up(stages: tuple[str, ...] = ()) -> None:
+    """Import and build once per process what every trial needs, outside trial timings: open3d
+    (~0.7 s) and the strategies; with a robot stage, also PyBullet, Pinocchio, the robot model
+    and its kinematics (~0.3 s), which the first trial of each worker would otherwise pay for."""
     from .cloud import open3d
     from .registry import FAMILIES
 
     open3d()
     for reg in FAMILIES.values():
         reg.names()
+    if len(stages) > 1:
+        try:
+            from . import robot_stages  # noqa: F401  (the simulator and the IK solvers)
+            from .robot.kinematics import load_kinematics
+            from .robot.urdf import load_robot_model
+        except ImportError:  # run_query reports it, trial by trial
+            return
+        load_robot_model()
+        load_kinematics()
 
 
 # ----------------------------------------------------------------------------- executors
-class SerialExecutor:
+class Executor:
+    """What :func:`run` needs of an executor.
+
+    ``name``; ``workers``, the trials run in parallel (final once entered); the context-manager
+    protocol, entered only when there is something to run (Ray connects there and shuts down on
+    exit); ``run(tasks)``, which yields one CSV row per task as each ends, in any order, and stops
+    its workers when the consumer stops (Ctrl-C included)."""
+
+    name = ""
+
+    def __init__(self, spec: ExecutorSpec):
+        self.spec = spec
+        self.workers = spec.workers or 1
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def run(self, tasks: list[TrialTask]) -> Iterator[dict[str, str]]:
+        raise NotImplementedError
+
+
+class SerialExecutor(Executor):
     """Trials one after the other in this process."""
 
     name = "serial"
 
     def __init__(self, spec: ExecutorSpec):
-        self.spec = spec
+        super().__init__(spec)
         self.workers = 1
 
     def run(self, tasks: list[TrialTask]) -> Iterator[dict[str, str]]:
-        warm_up()
+        warm_up(tasks[0].stages if tasks else ())
         for t in tasks:
             yield run_trial(t)
 
 
-class ProcessExecutor:
+class ProcessExecutor(Executor):
     """Trials in worker processes (``concurrent.futures``, forkserver context); rows come back to
     the parent, which writes them. At most ``workers`` trials are in flight, so when a worker dies
     (a crash in native code) the suspects are known: each is run again alone in a fresh worker,
-    and the one that kills it again is recorded as a crash; the others carry on in a new pool."""
+    and the one that kills it again is recorded as a crash; the others carry on in a new pool.
+
+    Start-up: the workers are forked at once from a forkserver that has warmed up already
+    (:meth:`start_server`), so their first trial starts without imports; each has one thread per
+    OpenMP/BLAS pool. The next trial is handed to a worker before the row of the one it finished
+    is written, so workers never wait on the CSV's fsync."""
 
     name = "process"
 
     def __init__(self, spec: ExecutorSpec):
-        self.spec = spec
+        super().__init__(spec)
         self.workers = spec.workers or os.cpu_count() or 1
 
-    def _context(self):
-        """A forkserver context whose server has imported the toolkit, with one thread per worker
-        (OpenMP/BLAS pools in every worker on few cores spin against each other)."""
+    @staticmethod
+    def start_server():
+        """The forkserver context of the workers, its server started if it is not running (it
+        lives as long as this process). The server imports this module with one thread per
+        OpenMP/BLAS pool (pools in every worker on few cores spin against each other) and warms up
+        for every stage (:func:`warm_up`, ~1.3 s): each worker forked from it starts warm, at
+        once. Returns at once: the server warms up while this process goes on (:func:`run` starts
+        it before validating the experiment file), and the first worker waits for it."""
         import multiprocessing as mp
         from multiprocessing import forkserver
 
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["toolkit.runner", "toolkit.pipeline"])
-        saved = {k: os.environ.get(k) for k in WORKER_THREAD_VARS}
-        os.environ.update({k: os.environ.get(k) or "1" for k in WORKER_THREAD_VARS})
-        try:
-            forkserver.ensure_running()  # the server and every worker get this environment
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        ctx.set_forkserver_preload(["toolkit.runner"])
+        with _thread_limits(), _env({FORKSERVER_WARM_ENV: "1"}):
+            forkserver.ensure_running()  # the server, so every worker, gets this environment
         return ctx
 
-    def _pool(self, workers: int):
+    def _pool(self, workers: int, stages: tuple[str, ...]):
         from concurrent.futures import ProcessPoolExecutor
         from concurrent.futures.process import BrokenProcessPool
 
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=self._context(), initializer=_worker_init)
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=self.start_server(), initializer=_worker_init, initargs=(stages,)
+        )
         try:
-            pool.submit(_ping).result()
+            # one ping per worker, submitted together: the pool spawns a worker for each task that
+            # finds none idle, so all of them start now
+            for f in [pool.submit(_ping) for _ in range(workers)]:
+                f.result()
         except BrokenProcessPool:
             _kill_pool(pool)
             raise ToolkitError(
@@ -258,11 +301,13 @@ class ProcessExecutor:
     def run(self, tasks: list[TrialTask]) -> Iterator[dict[str, str]]:
         from collections import deque
 
+        stages = tasks[0].stages if tasks else ()
         queue = deque(tasks)
         while queue:
-            suspects = yield from self._drain(self._pool(min(self.workers, len(queue))), queue, self.workers)
+            pool = self._pool(min(self.workers, len(queue)), stages)
+            suspects = yield from self._drain(pool, queue, self.workers)
             for t in suspects:  # alone, so that a trial that kills its worker only takes itself down
-                again = yield from self._drain(self._pool(1), deque([t]), 1)
+                again = yield from self._drain(self._pool(1, stages), deque([t]), 1)
                 for t2 in again:
                     yield crash_row(t2, "worker process died (a crash in native code?)")
 
@@ -273,24 +318,29 @@ class ProcessExecutor:
         from concurrent.futures.process import BrokenProcessPool
 
         inflight: dict[Any, TrialTask] = {}
+
+        def fill() -> None:
+            while queue and len(inflight) < window:
+                t = queue.popleft()
+                inflight[pool.submit(run_trial, t)] = t
+
         try:
             while queue or inflight:
-                while queue and len(inflight) < window:
-                    t = queue.popleft()
-                    inflight[pool.submit(run_trial, t)] = t
+                fill()
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
-                broken = []
+                rows, broken = [], []
                 for f in done:
                     t = inflight.pop(f)
                     try:
-                        row = f.result()
+                        rows.append(f.result())
                     except BrokenProcessPool:
                         broken.append(t)
-                        continue
-                    yield row
                 if broken:
                     _kill_pool(pool)
+                    yield from rows
                     return broken + list(inflight.values())
+                fill()  # the next trials start while these rows are written
+                yield from rows
         except BaseException:  # Ctrl-C or the consumer stopped: stop the workers now
             _kill_pool(pool)
             raise
@@ -309,56 +359,195 @@ def _kill_pool(pool) -> None:
             p.terminate()
 
 
-class RayExecutor:
-    """One Ray remote task per trial (``executor: {name: ray, address: ..., workers: N}``);
-    ``workers`` bounds the trials in flight (default: the cluster's CPUs)."""
+def _worker_env() -> dict[str, str]:
+    """One thread per OpenMP/BLAS pool, unless the user set them."""
+    return {k: os.environ.get(k) or "1" for k in WORKER_THREAD_VARS}
+
+
+def _thread_limits():
+    """``os.environ`` with :func:`_worker_env` while worker processes are started."""
+    return _env(_worker_env())
+
+
+@contextmanager
+def _env(values: dict[str, str]):
+    """``os.environ`` updated with ``values`` inside the block, restored afterwards."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def ray_cluster_address() -> str | None:
+    """The running cluster ``address: auto`` connects to, by Ray's own rule for ``ray.init()``:
+    ``RAY_ADDRESS``, else the address ``ray start`` wrote to ``ray_current_cluster`` in Ray's
+    temporary folder (``$RAY_TMPDIR``, else ``$TMPDIR``, else ``/tmp``, then ``ray/``); None when
+    there is none. Read without importing ray, which must know first whether it runs alone."""
+    env = os.environ.get("RAY_ADDRESS", "").strip()
+    if env:
+        return env
+    tmp = os.environ.get("RAY_TMPDIR") or (os.environ.get("TMPDIR") if sys.platform.startswith("linux") else None)
+    try:
+        text = (Path(tmp or "/tmp") / "ray" / "ray_current_cluster").read_text().strip()
+    except OSError:
+        return None
+    return text or None
+
+
+class RayExecutor(Executor):
+    """One Ray task per trial, at most ``workers`` in flight; the rows come back to the driver
+    (this process), which appends them to ``trials.csv`` as they arrive, as for ``process``.
+
+    ``executor.address``:
+
+    * omitted or ``local``: a private local instance for this run, with ``workers`` CPUs (default:
+      every core), on the loopback interface; shut down when the run ends;
+    * ``auto``: the cluster this machine is set up for (``RAY_ADDRESS``, else the one ``ray start``
+      started; :func:`ray_cluster_address`), and when there is none, a private local instance as
+      for ``local``;
+    * ``HOST:PORT`` or ``ray://HOST:PORT``: that cluster, which must be running (exit 2 otherwise).
+      Its nodes need the toolkit installed, and object files at the same paths.
+
+    On a cluster, ``workers`` defaults to its CPUs. If this process already called ``ray.init``,
+    that connection is used and left open. A task whose worker process dies is run once more
+    (Ray's retry), then recorded as a crash. Workers have one thread per OpenMP/BLAS pool."""
 
     name = "ray"
 
     def __init__(self, spec: ExecutorSpec):
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise ConfigError("executor ray needs `pip install -e .[ray]` (ray is not installed)") from None
-        self.spec = spec
-        self.workers = spec.workers or 0
+        if not ray_available():
+            raise ConfigError(RAY_MISSING)
+        super().__init__(spec)
+        self.workers = spec.workers or 0  # 0: known once connected
+        self._owner = False  # this executor called ray.init, and so ray.shutdown
+
+    def __enter__(self) -> "RayExecutor":
+        cluster = _ray_cluster_for(self.spec.address or "local")
+        if cluster is not None and (why := _unanswered(cluster)):
+            raise ConfigError(
+                f"executor ray: no Ray cluster answers at {cluster} ({why}); start it (`ray start --head`) "
+                "or use address: local"
+            )
+        # A private instance: Ray's single-machine mode, every process on 127.0.0.1 (read by ray
+        # when imported: a process that imported it before keeps its choice), and the worker
+        # environment for the processes ray.init starts, so for the workers the raylet starts.
+        env = {**_worker_env(), "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"} if cluster is None else {}
+        with _env(env):
+            import ray
+
+            if not ray.is_initialized():
+                kw: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+                if cluster is None:
+                    self.workers = self.workers or os.cpu_count() or 1
+                    try:
+                        ray.init(address="local", num_cpus=self.workers, **kw)
+                    except Exception as e:  # noqa: BLE001 - Ray raises many kinds when it cannot start
+                        msg = " ".join(str(e).split())[:300]
+                        raise ToolkitError(f"executor ray: could not start a local Ray instance ({type(e).__name__}: {msg})") from None
+                else:  # the cluster's workers get the thread limits through the job's runtime env
+                    try:
+                        ray.init(address=cluster, runtime_env={"env_vars": _worker_env()}, **kw)
+                    except (ConnectionError, ValueError, RuntimeError, TimeoutError) as e:
+                        msg = " ".join(str(e).split())[:300]
+                        raise ConfigError(
+                            f"executor ray: cannot connect to the Ray cluster at {cluster!r} ({type(e).__name__}: "
+                            f"{msg}); start it (`ray start --head`) or use address: local"
+                        ) from None
+                self._owner = True
+        if not self.workers:
+            self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._owner:
+            import ray
+
+            ray.shutdown()  # a local instance stops with it; a cluster is only disconnected from
+            self._owner = False
 
     def run(self, tasks: list[TrialTask]) -> Iterator[dict[str, str]]:
+        from collections import deque
+
         import ray
 
-        if not ray.is_initialized():
-            kw = {"num_cpus": self.workers} if self.spec.address is None and self.workers else {}
-            ray.init(address=self.spec.address, ignore_reinit_error=True, log_to_driver=False, **kw)
-        remote = ray.remote(num_cpus=1)(_ray_trial)
-        limit = self.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        queue = list(tasks)
+        remote = ray.remote(num_cpus=1, max_retries=1)(_ray_trial)
+        queue = deque(tasks)
         inflight: dict[Any, TrialTask] = {}
+
+        def fill() -> None:
+            while queue and len(inflight) < self.workers:
+                t = queue.popleft()
+                inflight[remote.remote(t)] = t
+
         try:
             while queue or inflight:
-                while queue and len(inflight) < limit:
-                    t = queue.pop(0)
-                    inflight[remote.remote(t)] = t
+                fill()
                 done, _ = ray.wait(list(inflight), num_returns=1)
+                rows = []
                 for ref in done:
                     t = inflight.pop(ref)
                     try:
-                        yield ray.get(ref)
-                    except ray.exceptions.RayError as e:  # the worker died, or the task was lost
-                        yield crash_row(t, f"ray: {type(e).__name__}: {e}")
-        except BaseException:
+                        rows.append(ray.get(ref))
+                    except ray.exceptions.RayError as e:  # the worker died twice, or the task was lost
+                        rows.append(crash_row(t, f"ray: {type(e).__name__}: {e}"))
+                fill()  # the next trials start while these rows are written
+                yield from rows
+        except BaseException:  # Ctrl-C or the consumer stopped: stop the trials in flight
             for ref in inflight:
-                ray.cancel(ref, force=True)
+                with suppress(Exception):
+                    ray.cancel(ref, force=True)
             raise
 
 
+def _ray_cluster_for(address: str) -> str | None:
+    """The cluster ``executor.address`` means, None for a private local instance: ``local`` ->
+    None; ``auto`` -> :func:`ray_cluster_address`, or None when there is none (``RAY_ADDRESS=local``,
+    or only the address file of a cluster stopped since); anything else -> itself."""
+    if address != "auto":
+        return None if address == "local" else address
+    found = ray_cluster_address()
+    if found is None or found == "local":
+        return None
+    if not os.environ.get("RAY_ADDRESS", "").strip() and _unanswered(found):
+        return None  # `ray start`'s file outlived its cluster
+    return found
+
+
+def _unanswered(address: str, timeout_s: float = 5.0) -> str | None:
+    """Why nothing answers at ``HOST:PORT`` (None: something listens there), checked at once where
+    ``ray.init`` would retry for minutes. ``ray://`` addresses (Ray Client) have their own time-out."""
+    import socket
+
+    if "://" in address:
+        return None
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        return "expected HOST:PORT or ray://HOST:PORT"
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        return e.strerror or str(e) or type(e).__name__
+    return None
+
+
+_WARM = False  # this process has run warm_up (Ray workers: on their first trial)
+
+
 def _ray_trial(task: TrialTask) -> dict[str, str]:
-    if not getattr(_ray_trial, "_warm", False):  # once per Ray worker process
-        warm_up()
-        _ray_trial._warm = True  # type: ignore[attr-defined]
+    global _WARM
+    if not _WARM:
+        warm_up(task.stages)
+        _WARM = True
     return run_trial(task)
 
 
-EXECUTORS: dict[str, type] = {e.name: e for e in (SerialExecutor, ProcessExecutor, RayExecutor)}
+EXECUTORS: dict[str, type[Executor]] = {e.name: e for e in (SerialExecutor, ProcessExecutor, RayExecutor)}
 
 
 # ----------------------------------------------------------------------------- trials.csv
@@ -428,7 +617,7 @@ class RunOutcome:
     n_resumed: int  # found in trials.csv
     n_success: int  # of the experiment's trials
     n_crashed: int
-    wall_s: float  # running the trials (executor start to last row)
+    wall_s: float  # running the trials: executor start-up (pool, Ray instance) to its shutdown
     trial_s: float  # sum of t_total_ms of the trials run this time, in seconds
     executor: str
     workers: int
@@ -439,10 +628,13 @@ class RunOutcome:
 
     @property
     def overhead_pct(self) -> float | None:
-        """Runner time not spent inside run_query, as % of trial time (serial runs only)."""
-        if self.workers != 1 or self.trial_s <= 0:
+        """Worker time not spent inside run_query, as % of trial time: ``workers x wall_s`` against
+        ``trial_s``. It counts the runner's own work (start-up, loading objects, writing rows) and,
+        with several workers, the time a worker waits for the others at the end; None when no
+        trial ran."""
+        if self.trial_s <= 0 or self.n_run == 0:
             return None
-        return 100.0 * (self.wall_s - self.trial_s) / self.trial_s
+        return 100.0 * (self.workers * self.wall_s - self.trial_s) / self.trial_s
 
 
 def tasks_for(exp: Experiment) -> list[TrialTask]:
@@ -474,6 +666,8 @@ def run(
     import yaml
 
     if not isinstance(exp, Experiment):
+        if (executor or _executor_name(exp)) == "process":
+            ProcessExecutor.start_server()  # it warms up while the file is validated
         exp = load_experiment(exp)
     spec = exp.executor
     if executor is not None and executor not in EXECUTORS:
@@ -482,7 +676,7 @@ def run(
         raise ConfigError(f"--workers: expected a positive number, got {workers}")
     if executor is not None or workers is not None:
         spec = spec.model_copy(update={k: v for k, v in (("name", executor), ("workers", workers)) if v is not None})
-    ex = EXECUTORS[spec.name](spec)
+    ex: Executor = EXECUTORS[spec.name](spec)
 
     out = exp.output
     try:
@@ -503,14 +697,15 @@ def run(
         t0 = time.perf_counter()
         trial_s = 0.0
         bar = _Progress(len(tasks_all), exp, ex, enabled=progress)
-        bar.start(sum(1 for k in keys if k in table.rows), sum(1 for k in keys if table.rows.get(k, {}).get("success") == "true"))
-        try:
-            for row in ex.run(todo) if todo else ():
-                table.append(row)
-                trial_s += float(row["t_total_ms"] or 0.0) / 1e3
-                bar.advance(row["success"] == "true")
-        finally:
-            bar.stop()
+        with ex if todo else nullcontext():  # a Ray instance only when there is something to run
+            bar.start(sum(1 for k in keys if k in table.rows), sum(1 for k in keys if table.rows.get(k, {}).get("success") == "true"))
+            try:
+                for row in ex.run(todo) if todo else ():
+                    table.append(row)
+                    trial_s += float(row["t_total_ms"] or 0.0) / 1e3
+                    bar.advance(row["success"] == "true")
+            finally:
+                bar.stop()
         wall = time.perf_counter() - t0
         rows = [table.rows[k] for k in keys if k in table.rows]
     if report:
@@ -522,6 +717,19 @@ def run(
         sum(r["success"] == "true" for r in rows), sum(r["failed_stage"] == CRASH for r in rows),
         wall, trial_s, ex.name, ex.workers,
     )
+
+
+def _executor_name(path: str | os.PathLike) -> str | None:
+    """The executor an experiment file asks for, read without validating it (None: unreadable;
+    validation then says why)."""
+    import yaml
+
+    try:
+        raw = yaml.safe_load(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return None
+    ex = raw.get("executor") if isinstance(raw, dict) else None
+    return ex if isinstance(ex, str) else ex.get("name") if isinstance(ex, dict) else None
 
 
 def _check_resume(exp: Experiment, path: Path, resolved: dict[str, Any]) -> None:
@@ -595,3 +803,10 @@ class _Progress:
     def stop(self) -> None:
         if self.p is not None:
             self.p.stop()
+
+
+if os.environ.pop(FORKSERVER_WARM_ENV, None) == "1":  # this is the process executor's forkserver
+    try:
+        warm_up(("contacts", "ik"))
+    except Exception:  # noqa: BLE001 - each worker warms up again and its trials report what fails
+        pass
