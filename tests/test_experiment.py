@@ -93,8 +93,9 @@ BASE = {"name": "bad", "objects": ["rugbyball"], "trials": 2, "stages": "contact
         ({"objects": [{"path": "rugbyball", "scael": 2}]}, ["bad.yaml:objects[0].scael", "unknown key"]),
         ({"variants": [{"name": "a"}, {"name": "b"}, {"name": "a"}]}, ["bad.yaml:variants[2].name", "duplicate", "'a'"]),
         ({"variants": [{"name": "a", "ikk": {"name": "dls"}}]}, ["bad.yaml:variants[0].ikk", "unknown key", "ik"]),
-        ({"stages": "plan"}, ["bad.yaml:stages", "'plan'", "not available", "contacts, ik"]),
-        ({"stages": "execute"}, ["bad.yaml:stages", "'execute'", "not available"]),
+        ({"stages": "lift"}, ["bad.yaml:stages", "'lift'", "contacts, ik, plan, execute"]),
+        ({"stages": "execute", "variants": [{"name": "a", "planner": {"name": "rrt"}}]},
+         ["bad.yaml:variants[0].planner", "'rrt'", "rrt_connect"]),
         ({"executor": {"name": "threads"}}, ["bad.yaml:executor.name", "serial", "process", "ray"]),
         ({"executor": {"name": "process", "address": "auto"}}, ["bad.yaml:executor.address", "only executor ray"]),
         ({"executor": {"name": "ray", "address": "10.0.0.1"}}, ["bad.yaml:executor.address", "local, auto, HOST:PORT"]),
@@ -102,8 +103,8 @@ BASE = {"name": "bad", "objects": ["rugbyball"], "trials": 2, "stages": "contact
         ({"grid": {"pipeline.metric.mu": [0.3, "x"]}}, ["bad.yaml:grid[mu=x].metric.mu"]),
     ],
     ids=["unknown-key", "unknown-ik", "unknown-sampler", "wrong-type", "wrong-param-type", "out-of-range",
-         "missing-object-file", "object-unknown-key", "duplicate-variant", "variant-unknown-block", "stage-plan",
-         "stage-execute", "unknown-executor", "address-not-ray", "address-format", "grid-key", "grid-value"],
+         "missing-object-file", "object-unknown-key", "duplicate-variant", "variant-unknown-block", "stage-unknown",
+         "planner-unknown", "unknown-executor", "address-not-ray", "address-format", "grid-key", "grid-value"],
 )
 def test_validate_rejects_with_one_line_naming_the_key(tmp_path, patch, needles):
     exp = write(tmp_path / "bad.yaml", {**BASE, **patch})

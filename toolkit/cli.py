@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 
 from .errors import InputError
@@ -125,13 +126,9 @@ def grasp(
                 if name is not None:
                     pipe = override(pipe, fam, name)
             st = stages_upto(stages)
-            result = run_query(object, pipe, seed=seed, stages=st, scale=scale)
+            result = run_query(object, pipe, seed=seed, stages=st, scale=scale, record=out is not None)
             if out is not None:
-                from .viz import plot_contacts
-
-                out.mkdir(parents=True, exist_ok=True)
-                png = plot_contacts(result, out / f"{result.object_name}_seed{seed}_contacts.png")
-                typer.echo(f"wrote {png}", err=True)
+                _write_pictures(result, object, scale, seed, out)
         except InputError as e:
             _fail(str(e))
         except ToolkitError as e:  # a valid query the toolkit could not serve
@@ -141,11 +138,34 @@ def grasp(
     if as_json:
         typer.echo(json.dumps(doc, indent=2))
     else:
-        _print_summary(doc)
+        _print_summary(doc, result.notes)
     raise typer.Exit(code)
 
 
-def _print_summary(doc: dict) -> None:
+def _write_pictures(result, obj_ref: str, scale, seed: int, out: Path) -> None:
+    """--out: the contacts (Fig. 6), the robot at the grasp (Fig. 7) and the execution (GIF)."""
+    from .viz import plot_contacts
+
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"{result.object_name}_seed{seed}"
+    written = [plot_contacts(result, out / f"{stem}_contacts.png")]
+    if result.ik is not None:
+        from .objects import load_object
+        from .robot.description import default_description
+        from .robot.picture import render_grasp
+
+        obj = load_object(obj_ref, scale=scale, position=default_description().object_position)
+        if obj.mesh is not None:
+            written.append(render_grasp(obj.mesh, np.asarray(result.ik["q"]), out / f"{stem}_robot.png"))
+    if result.frames:
+        from .robot.execution import write_gif
+
+        written.append(write_gif(result.frames, out / f"{stem}_execution.gif"))
+    for f in written:
+        typer.echo(f"wrote {f}", err=True)
+
+
+def _print_summary(doc: dict, notes: dict | None = None) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -164,6 +184,17 @@ def _print_summary(doc: dict) -> None:
         for c in g["contacts"]:
             t.add_row(c["hand"], c["finger"], " ".join(f"{x:+.3f}" for x in c["point"]), " ".join(f"{x:+.2f}" for x in c["normal"]))
         con.print(t)
+    ik = doc.get("ik")
+    if ik:
+        con.print(f"IK ({ik['solver']}): {'solved' if ik['success'] else 'not solved'}, largest fingertip error "
+                  f"{ik['max_error_m'] * 1e3:.1f} mm, {ik['iterations']} iterations")
+    for stage in ("planning", "execution"):
+        if notes and stage in notes:
+            con.print(f"{stage}: {notes[stage]}")
+    ex = doc.get("execution")
+    if ex:
+        con.print(f"lifted: {ex['lifted']} (rise {ex['lift_height_m'] * 100:.1f} cm, object moved "
+                  f"{ex['object_displacement_m'] * 1e3:.1f} mm in the hands, held {ex['held_s']:.1f} s)")
     tm = doc["timings_ms"]
     con.print("times (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if v))
     con.print("counts: " + ", ".join(f"{k} {v}" for k, v in doc["counts"].items()))

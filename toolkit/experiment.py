@@ -6,7 +6,7 @@ An experiment file (shared/INTERFACE.md, "Experiment files") is YAML::
     objects: [rugbyball, meshes/part.stl, {path: scan.ply, scale: 0.001}]
     trials: 10
     seed: 0
-    stages: ik                   # contacts | ik (deepest stage run; plan/execute: not in this version)
+    stages: ik                   # contacts | ik | plan | execute (the deepest stage run)
     pipeline: {search: {max_candidates: 5}, metric: {mu: 0.4}}
     variants:                    # each overrides blocks of pipeline:
       - {name: dls, ik: {name: dls, time_budget_s: 0.5}}
@@ -64,8 +64,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from .errors import ConfigError, InputError
 from .pipeline import PIPELINE_KEYS, STAGES, STRATEGY_FAMILIES, Pipeline, resolve_pipeline
 
-#: stages this version can run (``plan``/``execute`` need motion planning and physics)
-AVAILABLE_STAGES = ("contacts", "ik")
+#: stages an experiment can run up to
+AVAILABLE_STAGES = STAGES
 DEFAULT_STAGES = "ik"
 DEFAULT_VARIANT = "default"
 #: blocks whose variant overrides always update parameters (never replace the block)
@@ -253,14 +253,8 @@ def build_experiment(raw: Mapping[str, Any], path: Path, check_objects: bool = T
     if not isinstance(raw, Mapping):
         raise ConfigError(f"{where}: expected a mapping at the top level, got {type(raw).__name__}")
     raw = dict(raw)
-    # stages before pydantic, so that plan/execute get their own message
     stage = raw.get("stages", DEFAULT_STAGES)
     if stage not in AVAILABLE_STAGES:
-        if stage in STAGES:
-            raise ConfigError(
-                f"{where}:stages: {stage!r} is not available in this version (motion planning and execution "
-                f"are not implemented yet); allowed: {', '.join(AVAILABLE_STAGES)}"
-            )
         raise ConfigError(f"{where}:stages: unknown stage {stage!r}; allowed: {', '.join(AVAILABLE_STAGES)}")
     if isinstance(raw.get("executor"), str):
         raw["executor"] = {"name": raw["executor"]}

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -56,7 +56,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "planner": {"name": "rrt_connect"},
 }
 STRATEGY_FAMILIES = tuple(DEFAULTS)
-PIPELINE_KEYS = ("cloud", "search") + STRATEGY_FAMILIES
+PIPELINE_KEYS = ("cloud", "search", "execution") + STRATEGY_FAMILIES
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,7 @@ class Pipeline:
     search: SearchConfig
     strategies: dict[str, dict[str, Any]]  # family -> raw spec (validated lazily for robot families)
     where: str = "pipeline"  # how error messages name this block (e.g. "exp.yaml:variants[1]")
+    execution: dict[str, Any] = field(default_factory=dict)  # ExecutionConfig parameters (validated)
 
     def config(self, family: str) -> StrategyConfig:
         return FAMILIES[family].config(self.strategies[family], where=f"{self.where}.{family}")
@@ -75,6 +76,8 @@ class Pipeline:
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"cloud": self.cloud.model_dump(), "search": self.search.model_dump()}
+        if self.execution:
+            out["execution"] = dict(self.execution)
         for fam in STRATEGY_FAMILIES:
             try:
                 out[fam] = self.config(fam).model_dump()
@@ -100,6 +103,14 @@ def resolve_pipeline(raw: Mapping[str, Any] | None = None, where: str = "pipelin
         search = SearchConfig(**_mapping(raw.get("search", {}), f"{where}.search"))
     except ValidationError as e:
         raise ConfigError(format_validation_error(f"{where}.search", e)) from None
+    execution = _mapping(raw.get("execution", {}), f"{where}.execution")
+    if execution:
+        from .robot.execution import ExecutionConfig
+
+        try:
+            ExecutionConfig(**execution)
+        except ValidationError as e:
+            raise ConfigError(format_validation_error(f"{where}.execution", e)) from None
     strategies = {}
     for fam in STRATEGY_FAMILIES:
         spec = raw.get(fam)
@@ -112,7 +123,7 @@ def resolve_pipeline(raw: Mapping[str, Any] | None = None, where: str = "pipelin
             if "name" not in spec:
                 spec = {**DEFAULTS[fam], **spec}
         strategies[fam] = dict(spec)
-    p = Pipeline(cloud, search, strategies, where)
+    p = Pipeline(cloud, search, strategies, where, execution)
     for fam in ("approach", "slicer", "sampler", "pairing", "metric") + (("ik", "planner") if validate_robot else ()):
         p.config(fam)
     return p
@@ -180,8 +191,11 @@ def run_query(
     stages: tuple[str, ...] | str = "contacts",
     description: RobotDescription | None = None,
     scale: float | None = None,
+    record: bool = False,
 ) -> GraspResult:
-    """One bimanual grasp query (Algorithm 1 with Algorithm 3's downstream checks)."""
+    """One bimanual grasp query (Algorithm 1 with Algorithm 3's downstream checks).
+    ``record``: render frames of the execution (``result.frames``) and keep the robot world
+    for pictures (``result.robot``, closed by the caller with ``close_robot()``)."""
     t_start = time.perf_counter()
     pipeline = pipeline or resolve_pipeline()
     stages = stages_upto(stages) if isinstance(stages, str) else tuple(stages)
@@ -198,7 +212,7 @@ def run_query(
                 "use --stages contacts"
             ) from None
 
-        robot = RobotStages.create(obj, pipeline, description, stages, seed)
+        robot = RobotStages.create(obj, pipeline, description, stages, seed, record=record)
 
     ss = np.random.SeedSequence(seed)
     rng_cloud, rng_sampler = (np.random.default_rng(s) for s in ss.spawn(2))
@@ -272,7 +286,7 @@ def run_query(
                     break
                 ok = robot.try_candidate(grasp, result, timings, counts, prog)
                 n_candidates += 1
-                if ok or n_candidates >= pipeline.search.max_candidates:
+                if ok or robot.stop or n_candidates >= pipeline.search.max_candidates:
                     if ok:
                         result.grasp, result.approach_axis = grasp, axis
                         result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
@@ -285,12 +299,13 @@ def run_query(
             counts["triplets_left"] += nl
             if nr and nl:
                 prog.passed("triplets")
-            if prog.deepest >= goal or n_candidates >= pipeline.search.max_candidates:
+            if prog.deepest >= goal or n_candidates >= pipeline.search.max_candidates or (robot is not None and robot.stop):
                 break
             if time.perf_counter() > deadline:
                 break
     finally:
         if robot is not None:
+            result.frames = robot.frames
             robot.close()
     counts["pairs_tested"], counts["fc_pairs"] = sc.pairs_tested, sc.fc_pairs
     result.counts = counts

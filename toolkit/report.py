@@ -5,8 +5,8 @@
 * ``summary.csv``: one row per object and variant, plus an ``all objects`` row per variant,
   in the form of the paper's Tables I-III: trials, crashed, FC grasp % (force closure found:
   ``failed_stage`` not in cloud/approach/slicing/triplets/force_closure and not a crash),
-  IK % (of the FC trials; empty when IK did not run), path % and lift % (empty in this
-  version), mean quality, and mean and median of each stage time. A stage's time statistics
+  IK % (of the FC trials; empty when IK did not run), path % (of the IK successes) and lift %
+  (of the planned grasps; both empty when those stages did not run), mean quality, and mean and median of each stage time. A stage's time statistics
   are over the trials that ran that stage (time > 0); ``t_contacts_ms`` is the contact search
   (cloud + normals + approach + slicing + triplets + grasp_search) and ``t_total_ms`` the query.
 * ``funnel.png``, ``stage_times.png``, ``ik_times.png`` (when IK ran), ``quality.png``;
@@ -133,7 +133,8 @@ def _summary_row(obj: str, variant: str, g: list[Trial]) -> dict[str, Any]:
     fc = [t for t in g if t.fc]
     ik_ran = [t for t in fc if t.ik_ran]
     ik_ok = sum(bool(t.ik_success) for t in ik_ran)
-    plan = [t for t in g if t.path_length is not None]
+    plan = [t for t in g if t.path_length is not None]  # a path length is written for found paths only
+    plan_ran = any(t.times.get("planning", 0.0) > 0 for t in g)
     lift = [t for t in g if t.lifted is not None]
     q = [t.quality for t in g if t.quality is not None]
     row: dict[str, Any] = {
@@ -141,8 +142,9 @@ def _summary_row(obj: str, variant: str, g: list[Trial]) -> dict[str, Any]:
         "fc_grasps": len(fc), "fc_pct": _pct(len(fc), len(g)),
         "ik_trials": len(ik_ran) if ik_ran else None, "ik_success": ik_ok if ik_ran else None,
         "ik_pct": _pct(ik_ok, len(fc)) if ik_ran else None,
-        "path_pct": _pct(len(plan), len(fc)) if plan else None,
-        "lift_pct": _pct(sum(bool(t.lifted) for t in lift), len(fc)) if lift else None,
+        # as in the paper's tables, each rate is of the trials that passed the stage before
+        "path_pct": _pct(len(plan), ik_ok) if plan_ran else None,
+        "lift_pct": _pct(sum(bool(t.lifted) for t in lift), len(plan)) if lift else None,
         "quality_mean": mean(q) if q else None,
     }
     ran = [t for t in g if not t.crashed]

@@ -67,6 +67,8 @@ class GraspResult:
     timings: Timings = field(default_factory=Timings)
     counts: dict[str, int] = field(default_factory=dict)
     trace: SearchTrace | None = None
+    frames: list = field(default_factory=list, repr=False)  # RGB frames of the execution (record=True)
+    notes: dict[str, str] = field(default_factory=dict)  # per stage, why it ended as it did (not in the JSON)
 
     @classmethod
     def start(cls, obj: LoadedObject, seed: int, stages: tuple[str, ...]) -> "GraspResult":

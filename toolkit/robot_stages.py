@@ -23,6 +23,38 @@ OBJECT_MARGIN_M = 0.003  # links not allowed to touch stay this far from the obj
 RING_TUCKED = np.array([0.0, 1.45, 1.5, 1.2])  # ring finger curled into the palm, out of the way
 
 
+_WORLD: dict = {}  # the PyBullet world of this process, kept between queries
+
+
+def _shared_world(model, mesh, visuals: bool = False):
+    """One World per process, with ``mesh`` loaded: building it (the robot URDF, the object's
+    concave mesh and interior grid) costs 80-140 ms, about 15% of an experiment trial, so
+    queries on the same object reuse it.  Queries only set configurations and read
+    collisions; an execution restores what it changes."""
+    from .robot.clearance import _mesh_key
+    from .robot.world import World
+
+    key = (str(model.urdf), _mesh_key(mesh))
+    w = _WORLD.get("world")
+    if w is None or w.closed or _WORLD.get("model") is not model or (visuals and not _WORLD.get("visuals")):
+        if w is not None:
+            w.close()
+        w = World(model, visuals=visuals)
+        _WORLD.update(world=w, model=model, key=None, visuals=visuals)
+    if _WORLD.get("key") != key:
+        w.load_object(mesh)
+        _WORLD["key"] = key
+    w.set_q(model.home)
+    return w
+
+
+def close_shared_world() -> None:
+    w = _WORLD.pop("world", None)
+    if w is not None:
+        w.close()
+    _WORLD.clear()
+
+
 @dataclass
 class IKOutcome:
     success: bool
@@ -46,7 +78,8 @@ class SideOutcome:
 class RobotStages:
     """Owns the PyBullet world of one query and runs the robot stages on candidates."""
 
-    def __init__(self, obj, pipeline, description: RobotDescription, stages: tuple[str, ...], seed: int = 0):
+    def __init__(self, obj, pipeline, description: RobotDescription, stages: tuple[str, ...], seed: int = 0,
+                 record: bool = False):
         from .robot.world import World
 
         self.stages = stages
@@ -54,11 +87,19 @@ class RobotStages:
         self.planner = pipeline.build("planner") if "plan" in stages else None
         self.model = load_robot_model()
         self.kin: Kinematics = load_kinematics()
-        self.world = World(self.model)
-        self.order = IKWorld.create(self.world, self.model, self.kin)
         if obj.mesh is None:
             raise ConfigError(f"{obj.source}: IK needs a mesh for collision checking; point-cloud files support --stages contacts only")
-        self.world.load_object(obj.mesh)
+        self.world = _shared_world(self.model, obj.mesh, visuals=record)
+        self.record = record
+        self.mass_kg = float(getattr(obj, "mass_kg", 1.0) or 1.0)
+        self.exec_config = None
+        if "execute" in stages:
+            from .robot.execution import ExecutionConfig
+
+            self.exec_config = ExecutionConfig(**pipeline.execution)
+        self.stop = False  # set once a grasp was executed: the search ends with that verdict
+        self.frames: list = []
+        self.order = IKWorld.create(self.world, self.model, self.kin)
         self.clearance = {}
         if self.ik.config.avoid_collisions:
             from .robot.clearance import Clearance, SignedDistance
@@ -84,11 +125,11 @@ class RobotStages:
         self._masks: dict[int, tuple[int, object, np.ndarray]] = {}
 
     @classmethod
-    def create(cls, obj, pipeline, description, stages, seed: int = 0) -> "RobotStages":
-        return cls(obj, pipeline, description, stages, seed)
+    def create(cls, obj, pipeline, description, stages, seed: int = 0, record: bool = False) -> "RobotStages":
+        return cls(obj, pipeline, description, stages, seed, record)
 
     def close(self) -> None:
-        self.world.close()
+        """The world stays open for the next query on the same object (see _shared_world)."""
 
     def to_kin(self, q_model: np.ndarray) -> np.ndarray:
         return self.order.to_kin(q_model)
@@ -206,10 +247,39 @@ class RobotStages:
         self.n_plans += 1
         if mo.success or result.plan is None or not result.plan["success"]:
             result.plan = self.plan_record(mo)
+            result.notes["planning"] = mo.reason or f"path of {len(mo.waypoints)} waypoints, {mo.path_length_rad:.2f} rad"
         if not mo.success:
             return False
         prog.passed("planning")
-        return True
+        if self.exec_config is None:
+            return True
+        return self.execute(mo.waypoints, result, timings, prog)
+
+    def execute(self, waypoints, result, timings, prog) -> bool:
+        """Run the planned grasp in physics once; its verdict ends the search (the lift is the
+        test of the planned grasp, not a filter on candidates)."""
+        from .robot.execution import execute_grasp
+
+        t = time.perf_counter()
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed).spawn(4)[3])
+        ex = execute_grasp(self.world, np.asarray(waypoints), mass_kg=self.mass_kg, config=self.exec_config,
+                           record=self.record, rng=rng)
+        timings.execution += (time.perf_counter() - t) * 1e3
+        self.stop = True
+        self.frames = list(ex.frames)
+        result.execution = {
+            "lifted": bool(ex.lifted),
+            "lift_height_m": float(ex.lift_height_m),
+            "object_displacement_m": float(ex.object_displacement_m),
+            "held_s": float(ex.held_s),
+        }
+        result.notes["execution"] = (
+            f"{ex.reason or ('held' if ex.lifted else 'dropped')}; grip {ex.grip_force_min_n:.1f}-{ex.grip_force_max_n:.1f} N, "
+            f"{ex.realtime_factor:.1f}x real time"
+        )
+        if ex.lifted:
+            prog.passed("execution")
+        return bool(ex.lifted)
 
     def plan_record(self, mo) -> dict:
         return {
@@ -217,9 +287,6 @@ class RobotStages:
             "success": bool(mo.success),
             "joint_names": list(self.model.joint_names),
             "waypoints": [[float(v) for v in w] for w in mo.waypoints],
-            "reason": mo.reason,
-            "path_length_rad": float(mo.path_length_rad),
-            "n_checks": int(mo.n_checks),
         }
 
     def ik_record(self, out: IKOutcome) -> dict:

@@ -14,7 +14,7 @@ Output folder (``results/<name>/`` unless the file says ``output:``):
       quality, force_closure                the grasp's metric value and verdict (empty: no grasp)
       ik_solver, ik_success, ik_error_m,    the IK record (empty when stage ik was not run or no
       ik_iterations                         candidate reached it); ik_error_m in metres
-      path_length, lifted                   planning / execution: empty in this version
+      path_length, lifted                   planning / execution (empty for stages not run)
       t_<stage>_ms                          every entry of timings_ms (milliseconds)
       slices_right ... ik_calls             every count of the result
       n_points, error                       searched cloud size; exception text of a crashed trial
@@ -151,7 +151,7 @@ def result_row(task: TrialTask, res) -> dict[str, str]:
         row["ik_success"] = _b(res.ik["success"])
         row["ik_error_m"] = _f(res.ik["max_error_m"])
         row["ik_iterations"] = str(int(res.ik["iterations"]))
-    if "plan" in res.stages and res.plan is not None:  # not in this version
+    if "plan" in res.stages and res.plan is not None and res.plan.get("success"):
         wps = res.plan.get("waypoints") or []
         if len(wps) > 1:
             import numpy as np

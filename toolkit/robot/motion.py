@@ -101,14 +101,15 @@ class GraspMotion:
         return float(np.linalg.norm(self._points(qa) - self._points(qb), axis=1).max())
 
     # ------------------------------------------------------------------ poses
-    def pregrasp_fingers(self, q_grasp: np.ndarray) -> np.ndarray:
+    def pregrasp_fingers(self, q_grasp: np.ndarray, open_rad: float | None = None) -> np.ndarray:
         """q_grasp with the used fingers' flexion joints opened by ``open_rad`` (abduction and
         thumb rotation kept), inside the joint limits."""
+        d = self.config.open_rad if open_rad is None else open_rad
         q = q_grasp.copy()
         for s in SIDES:
             for f in FINGERS:
                 idx = self.used_finger_idx[s][f][1:]  # flexion joints (the first is spread / rotation)
-                q[idx] = np.clip(q[idx] - self.config.open_rad, self.model.lower[idx], self.model.upper[idx])
+                q[idx] = np.clip(q[idx] - d, self.model.lower[idx], self.model.upper[idx])
         return q
 
     def retreat(self, q_open: np.ndarray) -> np.ndarray | None:
@@ -170,11 +171,28 @@ class GraspMotion:
             return MotionOutcome(False, np.asarray(wp if wp is not None else [home]), reason,
                                  (time.perf_counter() - t0) * 1e3, self.checks)
 
-        if not self.valid_transit(q_home_open):
-            return fail("the fingers cannot open at home without a collision")
-        q_pre = self.retreat(q_open)
+        # the approach first (cheap, and where most grasps fail): open the fingers as far as
+        # the object allows (opening straightens them, which on an end-cap grasp pushes the
+        # tips into the object), back the palms off, and check the straight final approach
+        step = self.config.recheck_step_m
+        q_pre = None
+        reason = "no collision-free pre-grasp pose (palm retreat)"
+        for frac in (1.0, 0.5, 0.0):
+            q_open = self.pregrasp_fingers(q_grasp, frac * self.config.open_rad)
+            q_home_open[fing] = q_open[fing]
+            q_try = self.retreat(q_open)
+            if q_try is None:
+                continue
+            if not recheck(np.stack([q_try, q_open, q_grasp]), self.valid_approach, self.displacement, step).ok:
+                reason = "the final approach to the grasp collides"
+                continue
+            if not recheck(np.stack([home, q_home_open]), self.valid_transit, self.displacement, step).ok:
+                reason = "the fingers cannot open at home without a collision"
+                continue
+            q_pre = q_try
+            break
         if q_pre is None:
-            return fail("no collision-free pre-grasp pose (palm retreat)")
+            return fail(reason)
         lo, hi = self.model.lower[self.arm_idx], self.model.upper[self.arm_idx]
 
         def valid_arms(x: np.ndarray) -> bool:
@@ -199,14 +217,6 @@ class GraspMotion:
             out.planner_result = res
             return out
         wp = np.vstack([home[None], transit, q_open[None], q_grasp[None]])
-        # re-check the parts the planner did not see: fingers opening, final approach, closing
-        step = self.config.recheck_step_m
-        ok, bad, n = recheck(wp[:2], self.valid_transit, self.displacement, step)
-        if not ok:
-            return fail("the fingers cannot open at home without a collision", wp)
-        ok, bad, n = recheck(wp[-3:], self.valid_approach, self.displacement, step)
-        if not ok:
-            return fail("the final approach to the grasp collides", wp)
         diffs = np.abs(np.diff(wp, axis=0)).sum(axis=1)
         keep = np.concatenate([[True], diffs > 1e-12])  # drop repeated configurations
         wp = wp[keep]

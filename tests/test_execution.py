@@ -1,0 +1,251 @@
+"""Grasp execution in physics (toolkit.robot.execution): a planned grasp lifts and holds; a grasp
+below the quality threshold (too little friction, or one hand's contacts gone) is not reported
+as lifted when the object slips; GIFs and frames are valid files; the World is left usable."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+import pytest
+from PIL import Image
+
+from toolkit.contacts.metric import FerrariCanny
+from toolkit.errors import InputError
+from toolkit.robot.execution import (
+    ExecutionConfig,
+    ExecutionResult,
+    _Track,
+    approach_path,
+    balanced_grip_forces,
+    execute_grasp,
+    write_frames,
+    write_gif,
+)
+from toolkit.robot.world import World
+
+SEEDS = (3, 4, 5, 6, 8, 10)  # rugbyball seeds whose grasps the IK solved when this was written
+
+
+# ------------------------------------------------------------------------------------ no physics
+def test_track_starts_and_stops_at_rest():
+    w = np.array([[0.0, 0.0], [1.0, 2.0], [1.5, 2.0]])
+    tr = _Track(w, np.array([2.0, 0.5]), ramp=0.3)
+    assert tr.duration == pytest.approx(2.8)
+    q0, v0 = tr.at(0.0)
+    q1, v1 = tr.at(tr.duration)
+    assert np.allclose(q0, w[0]) and np.allclose(v0, 0.0)
+    assert np.allclose(q1, w[-1]) and np.allclose(v1, 0.0)
+    ts = np.linspace(0.0, tr.duration, 2001)
+    qs = np.array([tr.at(t)[0] for t in ts])
+    assert np.all(np.diff(qs[:, 0]) >= -1e-12)  # no overshoot, no going back
+    # positions are the integral of the velocities (piecewise linear: the velocity jumps at knots)
+    vs = np.array([tr.at(t)[1] for t in ts])
+    integral = np.vstack([np.zeros(2), np.cumsum(0.5 * (vs[1:] + vs[:-1]) * np.diff(ts)[:, None], axis=0)])
+    assert np.abs(integral - (qs - w[0])).max() < 1e-3
+    assert np.abs(vs[:, 1]).max() == pytest.approx(1.0, abs=1e-6)  # nominal speed in the middle
+
+
+def test_balanced_forces_carry_the_weight_inside_the_cones():
+    # six contacts around the equator of a unit-ish sphere, weight 5 N
+    ang = np.linspace(0.0, 2 * np.pi, 7)[:-1]
+    pts = np.c_[0.1 * np.cos(ang), 0.1 * np.sin(ang), np.zeros(6)]
+    inward = -pts / 0.1
+    load = np.array([0.0, 0.0, 5.0])
+    forces, _ = balanced_grip_forces(pts, inward, np.zeros(3), load, mu=0.2, min_normal=1.0)
+    assert np.allclose(forces.sum(axis=0), load, atol=1e-6)
+    assert np.allclose(np.cross(pts, forces).sum(axis=0), 0.0, atol=1e-6)
+    normal = np.einsum("ij,ij->i", forces, inward)
+    tangential = np.linalg.norm(forces - normal[:, None] * inward, axis=1)
+    assert np.all(normal >= 1.0 - 1e-6)
+    assert np.all(tangential <= 0.2 * normal + 1e-6)
+    assert normal.sum() >= 5.0 / 0.2 - 1e-6  # the friction must carry the whole weight
+
+
+def test_no_balanced_forces_without_force_closure():
+    # all contacts push the same way: nothing balances them
+    pts = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.05, 0.0]])
+    inward = np.tile([1.0, 0.0, 0.0], (3, 1))
+    assert balanced_grip_forces(pts, inward, np.zeros(3), np.zeros(3), mu=0.4, min_normal=1.0) is None
+
+
+def test_config_is_strict_and_frozen():
+    with pytest.raises(ValueError):
+        ExecutionConfig(lift_cm=10)
+    cfg = ExecutionConfig()
+    with pytest.raises(ValueError):
+        cfg.lift_m = 0.2
+    assert cfg.mu == 0.4 and cfg.lift_m == 0.10 and cfg.hold_s == 2.0
+
+
+def test_write_gif_and_frames(tmp_path):
+    frames = [np.full((24, 32, 3), 40 * i, dtype=np.uint8) for i in range(5)]
+    out = write_gif(frames, tmp_path / "sub" / "run.gif", fps=5)
+    with Image.open(out) as im:
+        assert im.format == "GIF" and im.size == (32, 24)
+        assert im.n_frames == 5
+        assert im.info.get("duration") == 200
+    pngs = write_frames(frames, tmp_path / "frames")
+    assert [q.name for q in pngs] == [f"frame_{i:04d}.png" for i in range(5)]
+    with Image.open(pngs[-1]) as im:
+        assert im.size == (32, 24)
+    with pytest.raises(InputError):
+        write_gif([], tmp_path / "empty.gif")
+
+
+def test_execute_rejects_bad_input():
+    with World() as w:
+        q = w.model.home
+        with pytest.raises(InputError, match="no object"):
+            execute_grasp(w, q[None], mass_kg=1.0)
+        w.load_object(_box(), support=True, interior=False)
+        with pytest.raises(InputError, match="path must be"):
+            execute_grasp(w, q[:10][None], mass_kg=1.0)
+        bad = q.copy()
+        bad[0] = w.model.upper[0] + 1.0
+        with pytest.raises(InputError, match="joint limits"):
+            execute_grasp(w, bad[None], mass_kg=1.0)
+        with pytest.raises(InputError, match="mass_kg"):
+            execute_grasp(w, q[None], mass_kg=0.0)
+
+
+def _box():
+    import trimesh
+
+    return trimesh.creation.box([0.3, 0.2, 0.2], transform=_at([0.0, 0.55, 0.3]))
+
+
+def _at(xyz):
+    t = np.eye(4)
+    t[:3, 3] = xyz
+    return t
+
+
+# ------------------------------------------------------------------------------------ physics
+@pytest.fixture(scope="module")
+def planned():
+    """An IK-solved rugby-ball grasp, built the way the toolkit builds it (run_query)."""
+    from toolkit.objects import load_object
+    from toolkit.pipeline import run_query
+
+    obj = load_object("rugbyball")
+    for seed in SEEDS:
+        res = run_query(obj, seed=seed, stages="ik")
+        if res.success and res.ik and res.ik["success"]:
+            return obj, res
+    pytest.skip("no IK solution for the rugby ball in the seeds tried")
+
+
+@pytest.fixture(scope="module")
+def world(planned):
+    obj, _ = planned
+    with World() as w:
+        w.load_object(obj.mesh)
+        yield w
+
+
+def _run(world, planned, q=None, **cfg):
+    obj, res = planned
+    q = np.array(res.ik["q"]) if q is None else q
+    path = approach_path(world, q)
+    return execute_grasp(world, path, mass_kg=obj.mass_kg, config=ExecutionConfig(**cfg))
+
+
+def _quality(res, mu: float, rows=slice(None)):
+    g = res.grasp
+    metric = FerrariCanny(FerrariCanny.Config(mu=mu))
+    return metric.evaluate(g.points[rows], g.normals[rows], g.quality.torque_origin, g.quality.torque_scale_m)
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_planned_grasp_lifts_and_holds(world, planned):
+    obj, res = planned
+    static_pose = p.getBasePositionAndOrientation(world.object_id, physicsClientId=world.client)
+    q = np.array(res.ik["q"])
+    before = world.collisions(q, allowed_object_links=world.touch_links, margin=0.003)
+    out = _run(world, planned)
+    assert isinstance(out, ExecutionResult)
+    assert out.lifted, out.reason
+    assert out.reason == ""
+    assert out.lift_height_m == pytest.approx(0.10, abs=0.01)
+    assert out.object_displacement_m < 0.01
+    assert out.held_s >= 2.0 + 0.10 / 0.10  # the lift and the whole hold
+    assert out.contacts_at_end == 6
+    assert out.grip == "balanced" and out.grip_scale == pytest.approx(1.0)
+    assert set(out.phases) == {"settle", "approach", "grip", "lift", "hold"}
+    assert out.sim_time_s == pytest.approx(out.phases["hold"])
+    assert out.realtime_factor > 0 and out.cpu_time_s > 0
+    assert out.frames == []
+    # the World is left as a collision checker: static object back, robot at the final state
+    assert p.getBasePositionAndOrientation(world.object_id, physicsClientId=world.client) == static_pose
+    assert np.allclose(world.q, np.clip(out.q_final, world.model.lower, world.model.upper))
+    par = p.getPhysicsEngineParameters(physicsClientId=world.client)
+    assert par["gravityAccelerationZ"] == 0.0
+    after = world.collisions(q, allowed_object_links=world.touch_links, margin=0.003)
+    assert [(c.a, c.b) for c in after] == [(c.a, c.b) for c in before]
+    d = out.as_dict()
+    assert d["lifted"] is True and "frames" not in d
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_grasp_below_threshold_slips_and_is_not_lifted(world, planned):
+    """The same contacts with friction 0.1 instead of 0.4: the grasp's quality falls below the
+    acceptance threshold, and in physics the object slips out: not reported as lifted."""
+    _, res = planned
+    low = _quality(res, mu=0.1)
+    assert low.value < res.grasp.quality.threshold <= res.grasp.quality.value
+    out = _run(world, planned, mu=0.1)
+    assert not out.lifted
+    assert out.object_displacement_m > ExecutionConfig().drop_tolerance_m
+    assert "relative to the hands" in out.reason or "rose" in out.reason
+
+
+@pytest.mark.slow
+def test_one_hands_contacts_removed_is_not_lifted(world, planned):
+    """The left hand stays back at its pre-grasp pose: the right hand's three contacts alone are
+    not force closure (quality 0), and the object is not lifted."""
+    _, res = planned
+    assert _quality(res, mu=0.4, rows=slice(0, 3)).value < res.grasp.quality.threshold
+    q = np.array(res.ik["q"])
+    path = approach_path(world, q)
+    left = world.model.indices(world.model.side_joints("left"))
+    last = path[-1].copy()
+    last[left] = path[0][left]
+    path = np.vstack([path[:-1], last])
+    out = execute_grasp(world, path, mass_kg=planned[0].mass_kg)
+    assert not out.lifted
+    assert out.contacts_at_end <= 3
+
+
+@pytest.mark.slow
+def test_test_wrenches_are_applied_and_held(world, planned):
+    obj, res = planned
+    path = approach_path(world, np.array(res.ik["q"]))
+    cfg = ExecutionConfig(test_wrenches=True, test_force_fraction=0.3)
+    out = execute_grasp(world, path, mass_kg=obj.mass_kg, config=cfg, rng=np.random.default_rng(1))
+    assert sorted(out.wrenches) == sorted(["+fx", "-fx", "+fy", "-fy", "+fz", "-fz", "+tx", "-tx", "+ty", "-ty", "+tz", "-tz"])
+    assert out.wrenches != ["+fx", "-fx", "+fy", "-fy", "+fz", "-fz", "+tx", "-tx", "+ty", "-ty", "+tz", "-tz"]
+    assert out.lifted, out.reason
+
+
+@pytest.mark.slow
+def test_recorded_execution_makes_a_gif(planned, tmp_path):
+    obj, res = planned
+    with World(visuals=True) as w:
+        w.load_object(obj.mesh)
+        path = approach_path(w, np.array(res.ik["q"]))
+        cfg = ExecutionConfig(hold_s=0.5, fps=4, frame_width=96, frame_height=72)
+        out = execute_grasp(w, path, mass_kg=obj.mass_kg, config=cfg, record=True)
+        n_bodies = p.getNumBodies(physicsClientId=w.client)
+    assert out.lifted, out.reason
+    assert len(out.frames) == pytest.approx(out.sim_time_s * 4, abs=1.5)
+    assert out.frames[0].shape == (72, 96, 3) and out.frames[0].dtype == np.uint8
+    assert out.render_time_s > 0
+    # the object is drawn (its orange proxy): some pixels are orange in the last frame
+    f = out.frames[-1].astype(int)
+    assert np.count_nonzero((f[..., 0] > 150) & (f[..., 1] > 70) & (f[..., 1] < 170) & (f[..., 2] < 90)) > 20
+    assert n_bodies == 4  # robot, static object, support, dynamic body: the visual proxy is removed
+    gif = write_gif(out.frames, tmp_path / "execution.gif", fps=cfg.fps)
+    with Image.open(gif) as im:
+        assert im.n_frames == len(out.frames)
