@@ -1,15 +1,14 @@
 # The README's main job: every IK solver on the force-closure grasps of every catalog object.
 #   toolkit run experiments/ablation.yaml       -> results/ablation/ (relative to the current folder)
-# Sized to finish within 10 minutes on 2 cores with the process executor: measured 6.3 min for
-# the 880 trials (378 s wall, 2 workers). To keep it there, each trial hands at most 5 force-closure
-# candidates to IK, and each solver is bounded by restarts and iterations chosen so that a trial
-# costs 0.5-1.5 s with every solver (mean: lm 0.5, dls 0.6, transpose 0.7, analytic 1.0, pybullet
-# 1.5 s); the wall-clock budgets (time_budget_s) are only a safety net that does not bind, so
-# the rows are reproducible whatever the machine load.
+# Sized to finish within 10 minutes on 2 cores with the process executor (440 trials; the
+# collision-aware IK costs about 1.9 s of CPU per trial, so 16 trials per object no longer fit).
+# Each trial hands at most 5 force-closure candidates to IK, and each solver is bounded by
+# restarts and iterations; the wall-clock budgets (time_budget_s) are only a safety net that
+# does not bind, so the rows are reproducible whatever the machine load.
 # The same seeds give every solver the same candidates (trial t of an object has one seed).
 name: ablation
 objects: [angrybird, bunny, detergent, detergent2, football, ironmanmask, package, pan, rugbyball, wheel, wood]
-trials: 16
+trials: 8
 seed: 0
 stages: ik
 pipeline:
