@@ -273,6 +273,13 @@ class Clearance:
             self._bound_c[li] = c
             self._bound_r[li] = float((np.linalg.norm(self.centres[k] - c, axis=1) + self.radii[k]).max())
 
+    def rigid_penetration_batch(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """:meth:`rigid_penetration` for m palm poses (rotations (m, 3, 3), positions (m, 3))."""
+        C = np.einsum("mij,kj->mki", R, self._rigid_centres) + t[:, None]
+        m, k = C.shape[:2]
+        pen, _ = self.penetration(C.reshape(-1, 3), np.tile(self._rigid_rows, m))
+        return pen.reshape(m, k).max(axis=1) if k else np.zeros(m)
+
     def rigid_penetration(self, T_palm: np.ndarray) -> float:
         """Deepest violation of the palm, hand support and wrist spheres with the palm at
         ``T_palm`` (4, 4) (the fingers do not matter for these links)."""

@@ -419,18 +419,33 @@ def hand_goals(pb: SideProblem, k: int) -> Iterator[tuple[np.ndarray, np.ndarray
     shapes = [(db.fingers[j], db.points[j], db.pads[j]) for j in ix]
     palm_to_w3 = _palm_to_wrist3(pb.kin, pb.side)
     b = np.vstack([pb.targets.points, pb.targets.points + PAD_LEVER_M * pb.inward])
-    scored = []
-    for n, (fingers, a) in enumerate(
-        [(f, np.vstack([P, P + PAD_LEVER_M * Z])) for f, P, Z in shapes]
-        + [(fingers, a) for fingers, a, _ in _preshapes(pb.kin, pb.side)]
-    ):
-        R, t = kabsch(a, b)
-        residual = float(np.sum((a @ R.T + t - b) ** 2))
-        T_palm = _pose(t, R)
-        pen = pb.clearance.rigid_penetration(T_palm) if pb.clearance is not None else 0.0
-        scored.append((residual + PENETRATION_WEIGHT * pen**2, n, fingers, T_palm @ palm_to_w3))
-    for _, _, fingers, goal in sorted(scored, key=lambda s: (s[0], s[1])):
-        yield np.clip(fingers, pb.lo[6:], pb.hi[6:]), goal
+    pre = _preshapes(pb.kin, pb.side)
+    fingers = [db.fingers[j] for j in ix] + [f for f, _, _ in pre]
+    A = np.concatenate([
+        np.concatenate([db.points[ix], db.points[ix] + PAD_LEVER_M * db.pads[ix]], axis=1).reshape(-1, 6, 3),
+        np.array([a for _, a, _ in pre]).reshape(-1, 6, 3),
+    ])
+    R, t = kabsch_batch(A, b)  # (m, 3, 3), (m, 3): palm poses in the world
+    fitted = np.einsum("mij,mkj->mki", R, A) + t[:, None]
+    score = ((fitted - b) ** 2).sum(axis=(1, 2))
+    if pb.clearance is not None:
+        score = score + PENETRATION_WEIGHT * pb.clearance.rigid_penetration_batch(R, t) ** 2
+    T_palm = np.tile(np.eye(4), (len(A), 1, 1))
+    T_palm[:, :3, :3], T_palm[:, :3, 3] = R, t
+    for n in np.lexsort((np.arange(len(A)), score)):
+        yield np.clip(fingers[n], pb.lo[6:], pb.hi[6:]), T_palm[n] @ palm_to_w3
+
+
+def kabsch_batch(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`kabsch` for m point sets ``A`` (m, k, 3) onto the same ``b`` (k, 3)."""
+    ca, cb = A.mean(axis=1), b.mean(axis=0)
+    H = np.einsum("mki,kj->mij", A - ca[:, None], b - cb)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("mji,mkj->mik", Vt, U)))  # det(V U^T)
+    D = np.tile(np.eye(3), (len(A), 1, 1))
+    D[:, 2, 2] = d
+    R = np.einsum("mji,mjk,mlk->mil", Vt, D, U)  # V D U^T
+    return R, cb - np.einsum("mij,mj->mi", R, ca)
 
 
 PENETRATION_WEIGHT = 10.0  # m^2 of fit residual per m^2 of palm penetration when ranking palm goals
