@@ -410,11 +410,34 @@ def validate_experiment_cmd(
 
 
 def main() -> None:
+    code = 0
     try:
         app()
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
-        sys.exit(130)
+        code = 130
+    except SystemExit as e:  # typer / click end every command this way
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        if not isinstance(e.code, (int, type(None))):
+            typer.echo(str(e.code), err=True)
+    _exit(code)
+
+
+def _exit(code: int) -> None:
+    """Exit with ``code``.  Once OMPL's nanobind module is loaded, the interpreter's teardown
+    prints dozens of "nanobind: leaked ..." lines (a reference-counting issue of the ompl 2.0.1
+    bindings, harmless at exit); with everything flushed and closed, skip that teardown."""
+    if "ompl" not in sys.modules:
+        sys.exit(code)
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":
