@@ -991,25 +991,33 @@ def approach_path(
     direction and opening whose path :func:`path_collisions` finds clean is returned (else the
     first one).  (3, n) model order, or (4, n) with ``q_start`` first (a straight joint-space
     segment from it, not checked: only sensible when a planner has checked it)."""
-    robot = _Robot.create(world)
     q_grasp = np.asarray(q_grasp, dtype=float)
     first = None
-    for rad in open_rad:
-        opened = _opened(robot, q_grasp, rad)
-        for direction in APPROACH_DIRECTIONS:
-            way = np.array([_retreated(world, robot, q_grasp, opened, direction, retreat_m), opened, q_grasp])
-            if first is None:
-                first = way
-            if not check or not path_collisions(world, way):
-                first = way
-                break
-        else:
-            continue
-        break
+    for pre, opened in pregrasp_candidates(world, q_grasp, open_rad, retreat_m):
+        way = np.array([pre, opened, q_grasp])
+        if first is None:
+            first = way
+        if not check or not path_collisions(world, way):
+            first = way
+            break
     way = first
     if q_start is not None:
         way = np.vstack([np.asarray(q_start, dtype=float)[None], way])
     return way
+
+
+def pregrasp_candidates(world, q_grasp: np.ndarray, open_rad, retreat_m: float):
+    """Pre-grasp poses of a grasp, in the order to try them: for each opening in ``open_rad``
+    (radians, first the widest) and each retreat direction (APPROACH_DIRECTIONS), yields
+    (the arms ``retreat_m`` back with the fingers open, the arms at the grasp with the
+    fingers open), both (n,) in model order.  Used by :func:`approach_path` and by the plan
+    stage (:mod:`toolkit.robot.motion`), which check them."""
+    robot = _Robot.create(world)
+    q_grasp = np.asarray(q_grasp, dtype=float)
+    for rad in open_rad:
+        opened = _opened(robot, q_grasp, rad)
+        for direction in APPROACH_DIRECTIONS:
+            yield _retreated(world, robot, q_grasp, opened, direction, retreat_m), opened
 
 
 def _opened(robot: _Robot, q_grasp: np.ndarray, rad: float) -> np.ndarray:

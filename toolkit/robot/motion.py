@@ -2,8 +2,8 @@
 
 The path of a grasp has four parts (both arms move at once):
 
-1. at home, the fingers change from their home shape to the pre-grasp opening (the grasp's
-   finger joints opened by ``open_rad``; the ring finger stays tucked);
+1. at home, the fingers change from their home shape to the pre-grasp opening (each used
+   finger turned back from its contact by up to ``open_rad``; the ring finger stays tucked);
 2. the two arms, fingers held open, from home to the pre-grasp pose: each palm
    ``retreat_m`` back from its contacts.  This is the planner's problem, in the 12 arm
    joints, with every link kept clear of the object, the table and each other;
@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from .description import FINGERS, SIDES
+from .description import SIDES
 
 TRANSIT_MARGIN_M = 0.0  # clearance of every link during transit (touching is a collision)
 APPROACH_MARGIN_M = 0.0
@@ -34,7 +34,7 @@ class MotionConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     retreat_m: float = Field(0.05, ge=0.0, le=0.3, description="pre-grasp palm distance back from the grasp")
-    open_rad: float = Field(0.35, ge=0.0, le=1.0, description="finger flexion opened for the approach")
+    open_rad: float = Field(0.35, ge=0.0, le=1.0, description="fingers turned back from the surface for the approach")
     recheck_step_m: float = Field(0.01, gt=0, description="largest link motion between two checks of the path")
 
 
@@ -58,9 +58,6 @@ class GraspMotion:
         self.planner = planner
         self.config = config or MotionConfig()
         self.arm_idx = np.concatenate([model.indices(model.arm_joints[s]) for s in SIDES])
-        self.used_finger_idx = {
-            s: {f: model.indices(model.finger_joints[s][f]) for f in FINGERS} for s in SIDES
-        }
         frames = []
         m = kin.model
         for s in SIDES:
@@ -101,57 +98,6 @@ class GraspMotion:
         return float(np.linalg.norm(self._points(qa) - self._points(qb), axis=1).max())
 
     # ------------------------------------------------------------------ poses
-    def pregrasp_fingers(self, q_grasp: np.ndarray, open_rad: float | None = None) -> np.ndarray:
-        """q_grasp with the used fingers' flexion joints opened by ``open_rad`` (abduction and
-        thumb rotation kept), inside the joint limits."""
-        d = self.config.open_rad if open_rad is None else open_rad
-        q = q_grasp.copy()
-        for s in SIDES:
-            for f in FINGERS:
-                idx = self.used_finger_idx[s][f][1:]  # flexion joints (the first is spread / rotation)
-                q[idx] = np.clip(q[idx] - d, self.model.lower[idx], self.model.upper[idx])
-        return q
-
-    def retreat(self, q_open: np.ndarray) -> np.ndarray | None:
-        """The arms moved so each palm is ``retreat_m`` back from its grasp pose, away from its
-        contacts (analytic UR5 IK nearest the grasp's arm joints); None if no retreat is valid."""
-        from .ik import _ur_frames, _wrap_into
-
-        import ur_analytic_ik
-
-        d = self.config.retreat_m
-        if d <= 0:
-            return q_open.copy()
-        q_kin = self.order.to_kin(q_open)
-        self.kin.update(q_kin)
-        for frac in (1.0, 0.6, 0.3):
-            out = q_kin.copy()
-            ok = True
-            for s in SIDES:
-                palm = self.kin.frame_pose(self.kin.palm_frames[s])[0]
-                tips = np.array([self.kin.frame_pose(self.kin.frames[(s, f)])[0] for f in FINGERS])
-                back = palm - tips.mean(axis=0)
-                back /= max(np.linalg.norm(back), 1e-9)
-                T = self.kin.pose_of(q_kin, f"{s}_wrist_3_link")
-                T[:3, 3] += frac * d * back
-                X, Y = _ur_frames(self.kin, s)
-                arm = self.kin.arm_dofs[s]
-                best = None
-                for qa in ur_analytic_ik.ur5.inverse_kinematics(np.linalg.inv(X) @ T @ np.linalg.inv(Y)):
-                    qa = _wrap_into(qa, self.kin.lower[arm], self.kin.upper[arm], q_kin[arm])
-                    if qa is not None and (best is None or np.abs(qa - q_kin[arm]).max() < np.abs(best - q_kin[arm]).max()):
-                        best = qa
-                if best is None or np.abs(best - q_kin[arm]).max() > 1.0:  # another arm branch: no
-                    ok = False
-                    break
-                out[arm] = best
-                self.kin.update(q_kin)
-            if ok:
-                q = self.order.to_model(out)
-                if self.valid_transit(q):
-                    return q
-        return None
-
     # ------------------------------------------------------------------ the path
     def plan(self, q_grasp: np.ndarray, seed: int = 0) -> MotionOutcome:
         from ..planning.base import PlanProblem
@@ -161,35 +107,33 @@ class GraspMotion:
         self.checks = 0
         home = self.model.home.copy()
         q_grasp = np.asarray(q_grasp, float)
-        q_open = self.pregrasp_fingers(q_grasp)
         q_home_open = home.copy()
-        # the fingers open at home: the used fingers take the pre-grasp shape, the ring the grasp's
         fing = np.setdiff1d(np.arange(len(home)), self.arm_idx)
-        q_home_open[fing] = q_open[fing]
 
         def fail(reason: str, wp=None) -> MotionOutcome:
             return MotionOutcome(False, np.asarray(wp if wp is not None else [home]), reason,
                                  (time.perf_counter() - t0) * 1e3, self.checks)
 
-        # the approach first (cheap, and where most grasps fail): open the fingers as far as
-        # the object allows (opening straightens them, which on an end-cap grasp pushes the
-        # tips into the object), back the palms off, and check the straight final approach
+        # the approach first (cheap, and where most grasps fail): the pre-grasp candidates
+        # open the fingers away from the surface (widest first) and back the palms off; the
+        # first whose straight final approach and finger opening at home are clear is taken
+        from .execution import pregrasp_candidates
+
         step = self.config.recheck_step_m
-        q_pre = None
+        q_pre = q_open = None
         reason = "no collision-free pre-grasp pose (palm retreat)"
-        for frac in (1.0, 0.5, 0.0):
-            q_open = self.pregrasp_fingers(q_grasp, frac * self.config.open_rad)
-            q_home_open[fing] = q_open[fing]
-            q_try = self.retreat(q_open)
-            if q_try is None:
+        opens = (self.config.open_rad, 0.5 * self.config.open_rad, 0.0)
+        for q_try, q_o in pregrasp_candidates(self.world, q_grasp, opens, self.config.retreat_m):
+            if not self.valid_transit(q_try):
                 continue
-            if not recheck(np.stack([q_try, q_open, q_grasp]), self.valid_approach, self.displacement, step).ok:
+            if not recheck(np.stack([q_try, q_o, q_grasp]), self.valid_approach, self.displacement, step).ok:
                 reason = "the final approach to the grasp collides"
                 continue
+            q_home_open[fing] = q_o[fing]  # the fingers take the pre-grasp opening at home
             if not recheck(np.stack([home, q_home_open]), self.valid_transit, self.displacement, step).ok:
                 reason = "the fingers cannot open at home without a collision"
                 continue
-            q_pre = q_try
+            q_pre, q_open = q_try, q_o
             break
         if q_pre is None:
             return fail(reason)
