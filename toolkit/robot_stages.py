@@ -31,10 +31,9 @@ def _shared_world(model, mesh, visuals: bool = False):
     concave mesh and interior grid) costs 80-140 ms, about 15% of an experiment trial, so
     queries on the same object reuse it.  Queries only set configurations and read
     collisions; an execution restores what it changes."""
-    from .robot.clearance import _mesh_key
-    from .robot.world import World
+    from .robot.world import World, mesh_hash
 
-    key = (str(model.urdf), _mesh_key(mesh))
+    key = (str(model.urdf), mesh_hash(mesh))
     w = _WORLD.get("world")
     if w is None or w.closed or _WORLD.get("model") is not model or (visuals and not _WORLD.get("visuals")):
         if w is not None:

@@ -144,16 +144,16 @@ class _TripletSampler:
         st, sf = self.pools(cloud, slices, level, r_dir)
         if len(st) == 0 or len(sf) < 2:
             return empty_triplets(slices.side, level)
-        self._outward = np.asarray(slices.axis) * (1.0 if slices.side == "right" else -1.0)
-        return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng)
+        outward = np.asarray(slices.axis) * (1.0 if slices.side == "right" else -1.0)
+        return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng, outward)
 
     def sample(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, ctx: SearchContext, rng: np.random.Generator) -> list[Triplets]:
         """Triplets of every level of ``slices``, in level order."""
         return [self.sample_slice(cloud, slices, k, r_dir, ctx, rng) for k in range(len(slices.slices))]
 
-    def sample_level(self, cloud, side, level, st, sf, ctx, rng) -> Triplets:
+    def sample_level(self, cloud, side, level, st, sf, ctx, rng, outward=None) -> Triplets:
         n = self.n_target(st, sf)
-        idx, q = self.draw(cloud, st, sf, ctx, rng, n, self.config.max_draw_factor * n, self._outward)
+        idx, q = self.draw(cloud, st, sf, ctx, rng, n, self.config.max_draw_factor * n, outward)
         return Triplets(side, level, idx, -np.arange(len(idx), dtype=float))
 
 
@@ -204,10 +204,10 @@ class OpposedSampler(_TripletSampler):
         pool_factor: int = Field(4, ge=1, description="candidates drawn per triplet kept")
         quality_weight: float = Field(0.25, ge=0.0, description="weight of the triangle quality in the score")
 
-    def sample_level(self, cloud, side, level, st, sf, ctx, rng) -> Triplets:
+    def sample_level(self, cloud, side, level, st, sf, ctx, rng, outward=None) -> Triplets:
         n = self.n_target(st, sf)
         pool = n * self.config.pool_factor
-        idx, q = self.draw(cloud, st, sf, ctx, rng, pool, self.config.max_draw_factor * pool, self._outward)
+        idx, q = self.draw(cloud, st, sf, ctx, rng, pool, self.config.max_draw_factor * pool, outward)
         if len(idx) == 0:
             return empty_triplets(side, level)
         N = cloud.normals

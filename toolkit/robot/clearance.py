@@ -47,7 +47,9 @@ class SignedDistance:
 
     @classmethod
     def from_mesh(cls, mesh, pitch: float = SDF_PITCH_M, pad: float = SDF_PAD_M) -> "SignedDistance":
-        return _sdf_cached(_mesh_key(mesh), mesh, float(pitch), float(pad))
+        from .world import mesh_hash
+
+        return _sdf_cached(mesh_hash(mesh), mesh, float(pitch), float(pad))
 
     def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(distance (m,), gradient (m, 3)) at ``pts`` (m, 3); outside the grid the distance
@@ -83,11 +85,6 @@ class SignedDistance:
             d[m] += far[m] * self.pitch
             grad[m] = out[m] / far[m, None]
         return d, grad
-
-
-def _mesh_key(mesh) -> tuple:
-    v = np.asarray(mesh.vertices)
-    return (len(v), len(mesh.faces), float(v.sum()), float((v * v).sum()))
 
 
 _SDF_MEMO: dict = {}

@@ -17,7 +17,7 @@ assembled path is re-checked so that no link moves more than 1 cm between two ch
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -46,8 +46,6 @@ class MotionOutcome:
     planning_ms: float = 0.0
     n_checks: int = 0
     path_length_rad: float = 0.0
-    planner_result: object = None
-    extras: dict = field(default_factory=dict)
 
 
 class GraspMotion:
@@ -157,12 +155,10 @@ class GraspMotion:
         transit = np.repeat(q_home_open[None], len(res.waypoints), axis=0)
         transit[:, self.arm_idx] = res.waypoints
         if not res.success:
-            out = fail(f"transit: {res.reason}", np.vstack([home[None], transit]))
-            out.planner_result = res
-            return out
+            return fail(f"transit: {res.reason}", np.vstack([home[None], transit]))
         wp = np.vstack([home[None], transit, q_open[None], q_grasp[None]])
         diffs = np.abs(np.diff(wp, axis=0)).sum(axis=1)
         keep = np.concatenate([[True], diffs > 1e-12])  # drop repeated configurations
         wp = wp[keep]
         length = float(np.linalg.norm(np.diff(wp, axis=0), axis=1).sum())
-        return MotionOutcome(True, wp, "", (time.perf_counter() - t0) * 1e3, self.checks, length, res)
+        return MotionOutcome(True, wp, "", (time.perf_counter() - t0) * 1e3, self.checks, length)
