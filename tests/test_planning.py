@@ -96,6 +96,23 @@ def test_straight_line_first_returns_the_line_when_free():
         assert r.extras.get("straight_line") is True
 
 
+def test_straight_line_is_checked_once_at_the_recheck_spacing():
+    """With a displacement, the straight line is checked at the 1 cm re-check's states (in
+    bisection order) and not re-checked again: every state once, the ends once each."""
+    a, b = vec(-1.0, 2.5), vec(1.0, 2.5)
+    seen: list[bytes] = []
+
+    def counting(q):
+        seen.append(np.asarray(q).tobytes())
+        return wall_free(q)
+
+    r = PLANNER.build("rrt_connect").plan(PlanProblem(a, b, LO, HI, counting, displacement=linear_displacement))
+    assert r.success and r.extras.get("straight_line") is True
+    dense = densify(np.stack([a, b]), linear_displacement, 0.01)
+    assert len(seen) == len(set(seen)) == len(dense) == r.n_checks  # start, goal and the 99 between
+    assert set(seen) == {q.tobytes() for q in dense}
+
+
 def test_interpolate_fails_through_the_wall_naming_the_fraction():
     r = PLANNER.build("interpolate").plan(wall_problem())
     assert not r.success

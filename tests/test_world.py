@@ -254,3 +254,48 @@ def test_in_collision_cost(world):
         world.in_collision(q)
     per_query = (time.perf_counter() - t) / len(qs)
     assert per_query < 2e-3, f"{per_query * 1e3:.2f} ms per in_collision"
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.01])
+def test_in_collision_certificate_agrees_with_the_exact_queries(world, margin):
+    """in_collision skips the support and object queries where bounding spheres certify the
+    links clear; on 400 configurations around a catalog object (a third of them colliding or
+    close) it answers exactly as the uncertified queries (collisions())."""
+    from toolkit.objects import load_object
+
+    world.load_object(load_object("bunny").mesh)
+    m = world.model
+    rng = np.random.default_rng(1)
+    touch = tuple(world.touch_links)
+    n_hit = n_certified = 0
+    for i in range(400):
+        q = np.clip(m.home + rng.normal(0.0, 0.5 if i % 2 else 0.25, m.n), m.lower, m.upper)
+        allowed = touch if i % 3 == 0 else ()
+        exact = bool(world.collisions(q, allowed, margin))
+        assert world.in_collision(q, allowed, margin) == exact, (i, world.collisions(q, allowed, margin))
+        n_hit += exact
+        n_certified += all(world._certified(allowed, margin))
+    assert 40 < n_hit < 360 and n_certified > 40, (n_hit, n_certified)  # both kinds were met
+
+
+def test_moving_pairs_decide_the_held_joints_once(world):
+    """With the fingers held, the pairs moving_pairs(arm joints) leaves out (inside a hand,
+    hand to wrist) keep their distance: checking only the moving pairs gives the full answer."""
+    m = world.model
+    arm = np.concatenate([m.indices(m.arm_joints[s]) for s in ("right", "left")])
+    moving = world.moving_pairs(arm)
+    assert 0 < len(moving) < len(world.self_pairs)
+    held = set(range(len(world.self_pairs))) - set(moving.tolist())
+    assert all(world.self_pairs[i][0].split("_")[0] == world.self_pairs[i][1].split("_")[0] for i in held)
+    assert len(world.moving_pairs(range(m.n))) == len(world.self_pairs)
+    rng = np.random.default_rng(2)
+    ref = m.home.copy()
+    d_ref = [p.getClosestPoints(world.robot, world.robot, 1.0, linkIndexA=world.link_index(a), linkIndexB=world.link_index(b), physicsClientId=world.client) for a, b in (world.self_pairs[i] for i in sorted(held)[:10])]
+    for _ in range(100):
+        q = ref.copy()
+        q[arm] = rng.uniform(m.lower[arm], m.upper[arm])
+        assert world.in_collision(q, pairs=moving) == bool(world.self_collisions()), q
+    world.set_q(q)
+    d_now = [p.getClosestPoints(world.robot, world.robot, 1.0, linkIndexA=world.link_index(a), linkIndexB=world.link_index(b), physicsClientId=world.client) for a, b in (world.self_pairs[i] for i in sorted(held)[:10])]
+    for r0, r1 in zip(d_ref, d_now):
+        assert (min(c[8] for c in r0) if r0 else 1.0) == pytest.approx(min(c[8] for c in r1) if r1 else 1.0, abs=1e-6)

@@ -161,6 +161,8 @@ class SearchOutcome:
     waypoints: np.ndarray
     reason: str = ""
     extras: dict[str, Any] = field(default_factory=dict)
+    #: the search checked this path at the re-check's spacing already (the straight line)
+    rechecked: bool = False
 
 
 class _Query:
@@ -245,7 +247,7 @@ class Planner:
                 after = f" (searching again after: {failed[-1]})" if failed else ""
                 return query.result(False, w, found.reason + after, extras)
             w[0], w[-1] = problem.start, problem.goal  # exact endpoints (planners copy them; guards rounding)
-            if problem.displacement is None:
+            if problem.displacement is None or found.rechecked:
                 return query.result(True, w, found.reason or "ok", extras)
             ok, bad, _ = recheck(w, query.check, problem.displacement, RECHECK_STEP_M)
             if ok:

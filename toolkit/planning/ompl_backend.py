@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import CountingCheck, PlanProblem, SearchOutcome
-from .path import segment_is_valid
+from .path import segment_is_valid, segment_is_valid_fine
 
 _lock = threading.RLock()
 _modules = None
@@ -166,6 +166,7 @@ def run(
     termination: Termination | None = None,
     shortcut_attempts: int = 0,
     straight_line_first: bool = True,
+    recheck_step_m: float = 0.01,
 ) -> SearchOutcome:
     """Seed, build, solve, simplify, and read back one OMPL query.
 
@@ -177,8 +178,14 @@ def run(
     no simplification, else see :func:`simplify`; it runs until ``deadline``, or for
     ``SIMPLIFY_MIN_SHARE * time_limit_s`` after the search if that is later."""
     within = f"{time_limit_s:g} s"
-    if straight_line_first and segment_is_valid(problem.start, problem.goal, problem.resolution_rad, check):
-        return SearchOutcome(True, np.stack([problem.start, problem.goal]), "ok", {"straight_line": True})
+    if straight_line_first:
+        line = np.stack([problem.start, problem.goal])
+        if problem.displacement is None:
+            if segment_is_valid(problem.start, problem.goal, problem.resolution_rad, check):
+                return SearchOutcome(True, line, "ok", {"straight_line": True})
+        # with a displacement the line is checked at the re-check's spacing: once, not twice
+        elif segment_is_valid_fine(problem.start, problem.goal, check, problem.displacement, recheck_step_m):
+            return SearchOutcome(True, line, "ok", {"straight_line": True}, rechecked=True)
     with _lock:
         ob, og, ou = ompl()
         ou.RNG.setSeed(ompl_seed(problem.seed))

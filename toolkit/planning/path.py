@@ -215,6 +215,22 @@ def recheck(
     return RecheckResult(True, None, len(states))
 
 
+def segment_is_valid_fine(
+    a: np.ndarray, b: np.ndarray, is_valid: Validity, displacement: Displacement, max_step_m: float = 0.01
+) -> bool:
+    """:func:`recheck` of the one segment ``a -> b`` without its ends (both assumed checked:
+    a planner checks its start and goal first), in :func:`bisection_order` instead of path
+    order: the same configurations, so a True is a passed re-check, and a blocked segment
+    is usually found after a few checks."""
+    states = _densify(np.stack([a, b]), displacement, max_step_m)[0][1:-1]
+    if not len(states):
+        return True
+    for i in bisection_order(len(states)):
+        if not is_valid(states[i]):
+            return False
+    return True
+
+
 def describe_position(pos: float) -> str:
     """``2.25`` -> ``'waypoint 2 + 25% of segment 2-3'``; ``3.0`` -> ``'waypoint 3'``."""
     i = int(math.floor(pos))

@@ -27,6 +27,9 @@ from .description import SIDES
 
 SDF_PITCH_M = 0.005  # grid pitch of the object's signed distance
 SDF_PAD_M = 0.06  # the grid reaches this far outside the object's bounds
+#: error bound of the grid's distances, in pitches (surface placed within a cell by the
+#: occupancy, plus half a cell of node-to-node offset); measured errors: median 1.4 mm at 5 mm
+SDF_ERROR_PITCHES = 1.5
 HAND_LINKS = ("hand_support", "palm_link") + tuple(f"link_{k}.0" for k in range(16)) + tuple(f"link_{k}.0_tip" for k in (3, 7, 11, 15))
 WRIST_LINKS = ("wrist_1_link", "wrist_2_link", "wrist_3_link")
 RIGID_LINKS = ("palm_link", "hand_support", "wrist_3_link")  # fixed to the palm
@@ -44,12 +47,30 @@ class SignedDistance:
     lo: np.ndarray  # (3,) world position of node (0, 0, 0)
     pitch: float
     values: np.ndarray  # (nx, ny, nz) metres
+    pad: float = 0.0  # the grid reaches at least this far beyond the mesh's bounds
 
     @classmethod
     def from_mesh(cls, mesh, pitch: float = SDF_PITCH_M, pad: float = SDF_PAD_M) -> "SignedDistance":
         from .world import mesh_hash
 
         return _sdf_cached(mesh_hash(mesh), mesh, float(pitch), float(pad))
+
+    def lower_bound(self, pts: np.ndarray) -> np.ndarray:
+        """(m,) a distance that the true signed distance at ``pts`` is not below: the nearest
+        node's value, less the distance to that node (the distance is 1-Lipschitz) and
+        :data:`SDF_ERROR_PITCHES` pitches of grid error; off the grid, the distance to the
+        grid's box plus its padding (the object is inside the padding)."""
+        pts = np.asarray(pts, dtype=float)
+        g = np.rint((pts - self.lo) * (1.0 / self.pitch))
+        hi = np.array(self.values.shape) - 1
+        gc = np.clip(g, 0, hi)
+        dv = pts - (self.lo + gc * self.pitch)
+        lb = self.values[tuple(gc.astype(int).T)] - np.sqrt(np.einsum("ij,ij->i", dv, dv)) - SDF_ERROR_PITCHES * self.pitch
+        off = (g != gc).any(axis=1)
+        if off.any():
+            out = np.maximum(np.maximum(self.lo - pts[off], pts[off] - (self.lo + hi * self.pitch)), 0.0)
+            lb[off] = np.linalg.norm(out, axis=1) + self.pad
+        return lb
 
     def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(distance (m,), gradient (m, 3)) at ``pts`` (m, 3); outside the grid the distance
@@ -117,7 +138,7 @@ def _build_sdf(mesh, pitch: float, pad: float) -> SignedDistance:
     in_d = ndimage.distance_transform_edt(inside, sampling=pitch)
     # node-to-node distances put the surface half a pitch from the cells on either side
     values = np.where(inside, -(in_d - 0.5 * pitch), out_d - 0.5 * pitch)
-    return SignedDistance(lo, pitch, values)
+    return SignedDistance(lo, pitch, values, pad)
 
 
 # --------------------------------------------------------------------------- link spheres

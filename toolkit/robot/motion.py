@@ -65,6 +65,7 @@ class GraspMotion:
                 frames.append(m.getFrameId(f"{s}_link_{k}.0_tip"))
         self._disp_frames = [int(f) for f in frames]
         self._fk_memo: dict[bytes, np.ndarray] = {}
+        self._arm_pairs = world.moving_pairs(self.arm_idx)
         self.checks = 0
 
     # ------------------------------------------------------------------ checks
@@ -138,9 +139,12 @@ class GraspMotion:
         lo, hi = self.model.lower[self.arm_idx], self.model.upper[self.arm_idx]
 
         def valid_arms(x: np.ndarray) -> bool:
+            # the fingers are held at q_home_open, checked whole above: only the pairs the arm
+            # joints move need checking
             q = q_home_open.copy()
             q[self.arm_idx] = x
-            return self.valid_transit(q)
+            self.checks += 1
+            return not self.world.in_collision(q, margin=TRANSIT_MARGIN_M, pairs=self._arm_pairs)
 
         def disp_arms(a: np.ndarray, b: np.ndarray) -> float:
             qa, qb = q_home_open.copy(), q_home_open.copy()

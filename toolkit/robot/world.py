@@ -42,6 +42,7 @@ from .urdf import USED_FINGERS, RobotModel, load_robot_model, resolved_urdf
 ALLOWED_DEPTH_M = 0.005  # links allowed to touch the object may penetrate it this deep
 TOUCH_TOL_M = 1e-6  # distances within this of the threshold count as touching, not colliding
 SPHERE_SLACK_M = 1e-3  # bounding spheres are inflated by this before the exact query
+CERTIFY_EPS_M = 1e-3  # a bounding sphere certifies a link clear with this much to spare
 GRID_PITCH_M = 0.004  # occupancy grid of the object's interior
 OBJECT = "object"
 SUPPORT = "support"
@@ -160,6 +161,22 @@ def interior_occupancy(mesh, lo: np.ndarray, pitch: float, shape) -> np.ndarray:
     return occ
 
 
+def _circumscribed_ring(r: float, n: int = 32) -> np.ndarray:
+    """(n, 2) vertices of a regular n-gon whose convex hull contains the circle of radius r."""
+    a = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    return (r / np.cos(np.pi / n)) * np.c_[np.cos(a), np.sin(a)]
+
+
+def _circumscribed_sphere_points(r: float) -> np.ndarray:
+    """Points whose convex hull contains the ball of radius r (rings of circumscribed polygons
+    at the latitudes of a circumscribed polyhedron)."""
+    n = 8
+    lat = np.linspace(-np.pi / 2, np.pi / 2, n + 1)
+    rr = r / np.cos(np.pi / (2 * n)) / np.cos(np.pi / 32)
+    pts = [np.c_[_circumscribed_ring(rr * np.cos(b)), np.full(32, rr * np.sin(b))] for b in lat]
+    return np.vstack(pts)
+
+
 class _InteriorGrid:
     """Occupancy of a closed mesh's interior on a regular grid (:func:`interior_occupancy`)."""
 
@@ -196,9 +213,13 @@ class World:
         self.support_top_z: float | None = None
         self._object_mesh = None
         self._grid: _InteriorGrid | None = None
+        self._sdf = None  # the object's SignedDistance, built at the first certified query
+        self._certify_need: dict = {}
+        self._moving_pairs: dict[frozenset, np.ndarray] = {}
         self._object_bounds: np.ndarray | None = None
         self._dynamic_object: int | None = None
         self._states: np.ndarray | None = None
+        self._centres: np.ndarray | None = None
         self._cid = p.connect(p.DIRECT)
         if self._cid < 0:
             raise ToolkitError("pybullet: could not open a DIRECT client")
@@ -328,11 +349,13 @@ class World:
                     h = np.asarray(dims) / 2
                     v = np.array(list(itertools.product(*[(-a, a) for a in h])))
                 elif gtype == p.GEOM_SPHERE:
-                    v = np.array(list(itertools.product(*[(-dims[0], dims[0])] * 3)))
+                    v = _circumscribed_sphere_points(dims[0])
                 elif gtype in (p.GEOM_CYLINDER, p.GEOM_CAPSULE):
                     length, r = dims[0], dims[1]
-                    hz = length / 2 + (r if gtype == p.GEOM_CAPSULE else 0.0)
-                    v = np.array(list(itertools.product((-r, r), (-r, r), (-hz, hz))))
+                    ring = _circumscribed_ring(r)
+                    v = np.vstack([np.c_[ring, np.full(len(ring), z)] for z in (-length / 2, length / 2)])
+                    if gtype == p.GEOM_CAPSULE:
+                        v = np.vstack([v + (0.0, 0.0, z) for z in (-r, r)] + [v])  # end caps inside
                 else:
                     raise InputError(f"link {self._link_name[i]}: unsupported collision geometry {gtype}")
                 rot = np.array(p.getMatrixFromQuaternion(lorn)).reshape(3, 3)
@@ -403,7 +426,7 @@ class World:
     # ------------------------------------------------------------------------------ state
     def _set_q_raw(self, q) -> None:
         p.resetJointStatesMultiDof(self.robot, self._q_index, [[float(x)] for x in q], **self._k)
-        self._states = None
+        self._states = self._centres = None
 
     def set_q(self, q) -> None:
         """Reset every movable joint to ``q``: (n,) rad in ``model.joint_names`` order."""
@@ -501,7 +524,8 @@ class World:
             if bid is not None and not self.closed:
                 p.removeBody(bid, **self._k)
             setattr(self, attr, None)
-        self._object_mesh = self._grid = self._object_bounds = None
+        self._object_mesh = self._grid = self._object_bounds = self._sdf = None
+        self._certify_need = {}
 
     def add_support(self, size=None, xy=None, top_z: float | None = None, description: Path | str = DESCRIPTION_FILE) -> int:
         """A box (table top) of ``size`` (3,) m whose top face is centred at ``xy`` (2,) and lies
@@ -521,6 +545,7 @@ class World:
         centre = [float(xy[0]), float(xy[1]), float(top_z - size[2] / 2)]
         self.support_id = p.createMultiBody(0, shape, vis, basePosition=centre, **k)
         self.support_top_z = float(top_z)
+        self._support_box = (np.array(centre), size / 2)
         return self.support_id
 
     def remove_support(self) -> None:
@@ -558,6 +583,12 @@ class World:
         return body
 
     # ------------------------------------------------------------------------------ collisions
+    def _link_centres(self) -> np.ndarray:
+        """(m, 3) world centres of the collision links' bounding spheres (cached until set_q)."""
+        if self._centres is None:
+            self._centres = self._link_points(self._col_centre)
+        return self._centres
+
     def _link_points(self, local: np.ndarray) -> np.ndarray:
         """(m,3) world positions of one point per collision link, given in its COM frame."""
         a = self._states
@@ -580,18 +611,23 @@ class World:
                 self._limits.pop(next(iter(self._limits)))
         return hit
 
-    def self_collisions(self, margin: float = 0.0, first: bool = False) -> list[Collision]:
+    def self_collisions(self, margin: float = 0.0, first: bool = False, pairs: np.ndarray | None = None) -> list[Collision]:
         """Self-collisions at the current q: link pairs closer than ``margin`` (pairs inside one
-        hand or two joints apart: closer than 0), each as Collision(link_a, link_b, distance)."""
-        centre = self._link_points(self._col_centre)
+        hand or two joints apart: closer than 0), each as Collision(link_a, link_b, distance).
+        ``pairs``: only these indices into :attr:`self_pairs` (default: all)."""
+        centre = self._link_centres()
         thr, lim = self._pair_limits(float(margin))
         # squared centre distances of the pairs from the Gram matrix (60 links: a few us)
         g = centre @ centre.T
         sq = g.diagonal()
-        d2 = (sq[:, None] + sq - 2.0 * g).take(self._pair_flat)
+        if pairs is None:
+            todo = np.flatnonzero((sq[:, None] + sq - 2.0 * g).take(self._pair_flat) < lim)
+        else:
+            pairs = np.asarray(pairs, dtype=int)
+            todo = pairs[(sq[:, None] + sq - 2.0 * g).take(self._pair_flat[pairs]) < lim[pairs]]
         out: list[Collision] = []
         body, k = self.robot, self._k
-        for i in np.flatnonzero(d2 < lim).tolist():
+        for i in todo.tolist():
             a, b, t = self._pair_a_list[i], self._pair_b_list[i], float(thr[i])
             res = p.getClosestPoints(body, body, t if t > 0.0 else 0.0, linkIndexA=a, linkIndexB=b, **k)
             if res:
@@ -660,14 +696,87 @@ class World:
             + self.self_collisions(margin)
         )
 
-    def in_collision(self, q, allowed_object_links: Iterable[str] = (), margin: float = 0.0) -> bool:
-        """True when ``q`` collides with the support, the object or itself (stops at the first hit)."""
+    def in_collision(
+        self, q, allowed_object_links: Iterable[str] = (), margin: float = 0.0, pairs: np.ndarray | None = None
+    ) -> bool:
+        """True when ``q`` collides with the support, the object or itself (stops at the first hit).
+
+        ``pairs``: the self-collision pairs to check (indices into :attr:`self_pairs`, e.g.
+        :meth:`moving_pairs`; default all).  The support and the object are queried only for
+        the links that bounding spheres do not certify clear (:meth:`_certified`): the same
+        answer, without PyBullet's mesh queries for a robot far from the object."""
         self.set_q(q)
+        allowed = tuple(allowed_object_links)
+        sup, obj = self._certified(allowed, float(margin))
         return bool(
-            self.support_collisions(margin, first=True)
-            or self.object_collisions(allowed_object_links, margin, first=True)
-            or self.self_collisions(margin, first=True)
+            (not sup and self.support_collisions(margin, first=True))
+            or (not obj and self.object_collisions(allowed, margin, first=True))
+            or self.self_collisions(margin, first=True, pairs=pairs)
         )
+
+    def _certified(self, allowed: tuple[str, ...], margin: float) -> tuple[bool, bool]:
+        """(support, object): True when every link's bounding sphere is farther than its
+        threshold (plus CERTIFY_EPS_M) from the support's top plane, or from the object by the
+        lower bound of its signed-distance grid (plus a voxel of the interior grid, whose probes
+        :meth:`object_collisions` also reads).  Conservative: True only where the exact queries
+        find nothing."""
+        centre = self._link_centres()
+        sup = self.support_id is None
+        if not sup:  # the largest per-axis gap to the box is at most the distance to it
+            c, h = self._support_box
+            gap = (np.abs(centre - c) - h).max(axis=1)
+            sup = bool(np.all(gap - self._col_radius >= margin + CERTIFY_EPS_M))
+        if self.object_id is None:
+            return sup, True
+        key = (allowed, margin)
+        need = self._certify_need.get(key)
+        if need is None:
+            ok = np.isin(self._col_links, [self.link_index(n) for n in allowed])
+            grid = self._grid.pitch if self._grid is not None else 0.0
+            need = np.where(ok, -ALLOWED_DEPTH_M, margin + grid) + CERTIFY_EPS_M + self._col_radius
+            if len(self._certify_need) > 16:
+                self._certify_need.clear()
+            self._certify_need[key] = need
+        # links whose sphere stays off the object's bounding box are clear; the grid decides the rest
+        lo, hi = self._object_bounds
+        gap = np.maximum(lo - centre, centre - hi).max(axis=1)
+        near = np.flatnonzero(gap < need)
+        return sup, bool(not len(near) or np.all(self._object_sdf().lower_bound(centre[near]) >= need[near]))
+
+    def _object_sdf(self):
+        if self._sdf is None:
+            from .clearance import SignedDistance
+
+            self._sdf = SignedDistance.from_mesh(self._object_mesh)
+        return self._sdf
+
+    def moving_pairs(self, joints: Iterable[int]) -> np.ndarray:
+        """Indices into :attr:`self_pairs` of the pairs whose relative pose depends on at least
+        one of ``joints`` (indices in ``model.joint_names`` order): with the other joints
+        held, the rest keep the distance they have, so a check at one configuration decides
+        them for all (the phalanges of a hand whose fingers are held, say)."""
+        moving = frozenset(self._q_index[int(i)] for i in joints)
+        hit = self._moving_pairs.get(moving)
+        if hit is not None:
+            return hit
+
+        def chain(i: int) -> list[int]:
+            out = [i]
+            while i != -1:
+                i = self._parent[i]
+                out.append(i)
+            return out
+
+        keep = []
+        for n, (a, b) in enumerate(zip(self._pair_a_list, self._pair_b_list)):
+            ca, cb = chain(a), chain(b)
+            common = next(i for i in ca if i in set(cb))
+            path = ca[: ca.index(common)] + cb[: cb.index(common)]  # each link's own joint
+            if moving.intersection(path):
+                keep.append(n)
+        out = self._moving_pairs[moving] = np.array(keep, dtype=int)
+        out.flags.writeable = False
+        return out
 
     # ------------------------------------------------------------------------------ picture
     def render(self, width: int = 640, height: int = 480, eye=(0.0, 1.9, 1.5), target=(0.0, 0.35, 0.45),
