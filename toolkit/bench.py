@@ -263,6 +263,8 @@ def bench_runner(
     * ``wall_s``: the trials, from the executor's start-up (pool, Ray instance) to its shutdown,
       and ``trial_s``, the trials' own time (sum of ``t_total_ms``);
     * ``overhead_pct``: worker time not spent in trials (:attr:`toolkit.runner.RunOutcome.overhead_pct`);
+      ``own_overhead_pct`` the same less ``tail_idle_s``, the workers' wait for the last trials
+      at the end (:attr:`~toolkit.runner.RunOutcome.own_overhead_pct`);
     * ``speedup`` and ``speedup_e2e``: the first executor's (serial by default) ``wall_s`` and
       ``e2e_s`` over this one's;
     * ``same_rows``: every run's trials.csv equals the first executor's, timing columns aside.
@@ -337,6 +339,8 @@ def bench_runner(
                 "wall_s": med(name, "wall_s"),
                 "trial_s": med(name, "trial_s"),
                 "overhead_pct": med(name, "overhead_pct"),
+                "own_overhead_pct": med(name, "own_overhead_pct"),
+                "tail_idle_s": med(name, "tail_idle_s"),
                 "speedup": med(ref, "wall_s") / med(name, "wall_s"),
                 "speedup_e2e": med(ref, "e2e_s") / med(name, "e2e_s"),
                 "same_rows": all(o["rows"] == runs[ref][0]["rows"] for o in runs[name]),
@@ -384,5 +388,6 @@ from toolkit.runner import run
 o = run(sys.argv[1], progress=False, report=False)
 d = {f.name: getattr(o, f.name) for f in dataclasses.fields(o) if f.name != "output"}
 d["overhead_pct"] = o.overhead_pct
+d["own_overhead_pct"] = o.own_overhead_pct
 open(sys.argv[2], "w").write(json.dumps(d))
 """

@@ -339,7 +339,8 @@ def bench_runner(
     _emit(
         rows, as_json,
         f"executors on {path.name}, each in a fresh process (e2e: the whole process; wall: the trials, executor "
-        f"start-up included; speedup: {names[0]}'s over this one's; overhead: worker time outside trials)",
+        f"start-up included; speedup: {names[0]}'s over this one's; overhead: worker time outside trials; own: "
+        f"less tail_idle, the workers' wait for the last trials)",
     )
 
 

@@ -621,6 +621,9 @@ class RunOutcome:
     trial_s: float  # sum of t_total_ms of the trials run this time, in seconds
     executor: str
     workers: int
+    #: worker-seconds spent waiting at the end of the run, when no trial was left to start (the
+    #: last rows' arrival times: one worker per row after the queue ran dry)
+    tail_idle_s: float = 0.0
 
     @property
     def all_succeeded(self) -> bool:
@@ -635,6 +638,14 @@ class RunOutcome:
         if self.trial_s <= 0 or self.n_run == 0:
             return None
         return 100.0 * (self.workers * self.wall_s - self.trial_s) / self.trial_s
+
+    @property
+    def own_overhead_pct(self) -> float | None:
+        """:attr:`overhead_pct` without the workers' wait at the end (:attr:`tail_idle_s`): what
+        the runner itself costs (start-up, objects, rows), not how the last trials fell."""
+        if self.trial_s <= 0 or self.n_run == 0:
+            return None
+        return 100.0 * (self.workers * self.wall_s - self.tail_idle_s - self.trial_s) / self.trial_s
 
 
 def tasks_for(exp: Experiment) -> list[TrialTask]:
@@ -696,11 +707,13 @@ def run(
         keys = {t.key for t in tasks_all}
         t0 = time.perf_counter()
         trial_s = 0.0
+        arrivals: list[float] = []
         bar = _Progress(len(tasks_all), exp, ex, enabled=progress)
         with ex if todo else nullcontext():  # a Ray instance only when there is something to run
             bar.start(sum(1 for k in keys if k in table.rows), sum(1 for k in keys if table.rows.get(k, {}).get("success") == "true"))
             try:
                 for row in ex.run(todo) if todo else ():
+                    arrivals.append(time.perf_counter())
                     table.append(row)
                     trial_s += float(row["t_total_ms"] or 0.0) / 1e3
                     bar.advance(row["success"] == "true")
@@ -708,6 +721,8 @@ def run(
                 bar.stop()
         wall = time.perf_counter() - t0
         rows = [table.rows[k] for k in keys if k in table.rows]
+        # at the end, a worker whose row came in while no trial was left waits for the last one
+        idle = [arrivals[-1] - a for a in arrivals[-ex.workers:-1]] if len(arrivals) >= ex.workers > 1 else []
     if report:
         from .report import write_report
 
@@ -715,7 +730,7 @@ def run(
     return RunOutcome(
         out, len(tasks_all), len(todo), n_resumed,
         sum(r["success"] == "true" for r in rows), sum(r["failed_stage"] == CRASH for r in rows),
-        wall, trial_s, ex.name, ex.workers,
+        wall, trial_s, ex.name, ex.workers, float(sum(idle)),
     )
 
 
