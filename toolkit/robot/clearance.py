@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +55,18 @@ class SignedDistance:
 
         return _sdf_cached(mesh_hash(mesh), mesh, float(pitch), float(pad))
 
+    @cached_property
+    def _strides(self) -> np.ndarray:
+        """Flat-index steps of the grid's three axes (C order)."""
+        _, ny, nz = self.values.shape
+        return np.array([ny * nz, nz, 1])
+
+    @cached_property
+    def _corners(self) -> np.ndarray:
+        """Flat-index offsets of a cell's 8 corners, in (a, b, e) order."""
+        sx, sy, sz = self._strides
+        return np.array([a * sx + b * sy + e * sz for a in (0, 1) for b in (0, 1) for e in (0, 1)])
+
     def lower_bound(self, pts: np.ndarray) -> np.ndarray:
         """(m,) a distance that the true signed distance at ``pts`` is not below: the nearest
         node's value, less the distance to that node (the distance is 1-Lipschitz) and
@@ -80,13 +92,8 @@ class SignedDistance:
         gc = np.clip(g, 0, hi - 1e-9)
         i0 = np.floor(gc).astype(int)
         f = gc - i0
-        V = self.values
-        x0, y0, z0 = i0[:, 0], i0[:, 1], i0[:, 2]
-        c = np.empty((len(g), 2, 2, 2))
-        for a in (0, 1):
-            for b in (0, 1):
-                for e in (0, 1):
-                    c[:, a, b, e] = V[x0 + a, y0 + b, z0 + e]
+        # the 8 corner values in one gather: c[:, a, b, e] = V[x0 + a, y0 + b, z0 + e]
+        c = self.values.ravel()[(i0 @ self._strides)[:, None] + self._corners].reshape(-1, 2, 2, 2)
         fx, fy, fz = f[:, 0:1, None], f[:, 1], f[:, 2]
         cx = c[:, 0] * (1 - fx) + c[:, 1] * fx  # (m, 2, 2) over (y, z)
         cxy = cx[:, 0] * (1 - fy[:, None]) + cx[:, 1] * fy[:, None]  # (m, 2) over z

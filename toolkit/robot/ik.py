@@ -251,6 +251,7 @@ def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm
     lam = lam0
     r, J = pb.residual(x)
     cost = r @ r
+    cost_before = np.inf  # the cost PROGRESS_WINDOW iterations ago
     for it in range(iters):
         if np.abs(r[:9]).max() < 0.5 * cfg.tolerance_m / np.sqrt(3) and pb.clear(r):
             if pb.ok(x, cfg):
@@ -268,11 +269,18 @@ def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm
             break
         if it == STALL_ITERATIONS and np.abs(r[:9]).max() > STALL_ERROR_M:
             break  # far off after this many steps: a new start pays more than going on
+        if it % PROGRESS_WINDOW == PROGRESS_WINDOW - 1:
+            if cost > PROGRESS_RATIO * cost_before:
+                break  # a local minimum (limits, clearance): it would use up its iterations there
+            cost_before = cost
     return x
 
 
 STALL_ITERATIONS = 25
 STALL_ERROR_M = 0.02
+#: a descent whose cost fell by less than 2% over the last 15 iterations stops
+PROGRESS_WINDOW = 15
+PROGRESS_RATIO = 0.98
 
 
 class _NumericStarts(_Solver):
