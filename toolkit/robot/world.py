@@ -18,6 +18,14 @@ PyBullet's own self-collision flag:
   occupancy grid of the object (built once per object from ray casts);
 - the support is a box (table top) whose top face is just below the object's lowest point.
 
+``in_collision`` (the planner's and IK's yes/no query) first tries to certify the support and
+the object clear without PyBullet: each link's bounding sphere against the support box
+(per-axis gap) and against the object's signed-distance grid (a lower bound: nearest node less
+its distance and 1.5 pitches of error, or the bounding box off the grid).  Only what is not
+certified goes to the exact queries, so the answer is theirs (``tests/test_world.py`` compares
+them on 800 configurations; 16.5k on the 11 catalog objects agreed).  With ``pairs`` (e.g.
+``moving_pairs`` of the arm joints) it checks only the self pairs those joints move.
+
 Distances are signed (negative = penetration depth), metres.  A pair is reported when its
 distance is below its threshold (``margin``; for links allowed to touch the object,
 ``-allowed_depth``).
@@ -306,8 +314,9 @@ class World:
             i = self._parent[i]
         return i
 
-    def _joint_hops(self, a: int, b: int) -> int:
-        """Movable joints on the kinematic path between links a and b."""
+    def _path_joints(self, a: int, b: int) -> list[int]:
+        """The joints on the kinematic path between links a and b (each link below their
+        common ancestor, by the index of the joint that carries it)."""
 
         def chain(i: int) -> list[int]:
             out = [i]
@@ -318,11 +327,11 @@ class World:
 
         ca, cb = chain(a), chain(b)
         common = next(i for i in ca if i in set(cb))
-        hops = 0
-        for c in (ca, cb):
-            for i in c[: c.index(common)]:
-                hops += not self._fixed[i]
-        return hops
+        return ca[: ca.index(common)] + cb[: cb.index(common)]
+
+    def _joint_hops(self, a: int, b: int) -> int:
+        """Movable joints on the kinematic path between links a and b."""
+        return sum(not self._fixed[i] for i in self._path_joints(a, b))
 
     def _side_of(self, name: str) -> str | None:
         for s in SIDES:
@@ -760,20 +769,7 @@ class World:
         if hit is not None:
             return hit
 
-        def chain(i: int) -> list[int]:
-            out = [i]
-            while i != -1:
-                i = self._parent[i]
-                out.append(i)
-            return out
-
-        keep = []
-        for n, (a, b) in enumerate(zip(self._pair_a_list, self._pair_b_list)):
-            ca, cb = chain(a), chain(b)
-            common = next(i for i in ca if i in set(cb))
-            path = ca[: ca.index(common)] + cb[: cb.index(common)]  # each link's own joint
-            if moving.intersection(path):
-                keep.append(n)
+        keep = [n for n, (a, b) in enumerate(zip(self._pair_a_list, self._pair_b_list)) if moving.intersection(self._path_joints(a, b))]
         out = self._moving_pairs[moving] = np.array(keep, dtype=int)
         out.flags.writeable = False
         return out
