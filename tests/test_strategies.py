@@ -694,3 +694,24 @@ def test_min_axial_normal_keeps_contacts_on_the_end_cap(rugby, rugby_slices):
         assert kept > 0
         a = loose.sample_slice(rugby, sets[side], 7, r_dir, CTX, np.random.default_rng(0))
         assert (rugby.normals[a.idx.ravel()] @ (sign * axis)).min() < 0.4  # the test does filter
+
+
+def test_min_axial_normal_falls_back_when_a_hand_sees_no_end_cap(rugby, rugby_slices):
+    """A partial scan may show one end's side but not its cap: with no point of that hand's
+    slices passing min_axial_normal, that hand samples as without the test (the paper's way),
+    while the other hand, whose cap is seen, is still filtered."""
+    axis, o, r_dir, _ = rugby_slices
+    n = rugby.normals.copy()
+    right = rugby.points @ axis > o @ axis
+    n[right] -= np.outer(n[right] @ axis, axis) * 1.05  # the right half's normals turned off the axis
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    cloud = Cloud(rugby.points, n)
+    sets = SLICER.build("planar").compute(cloud, axis, o, CTX)
+    assert (cloud.normals[np.concatenate([s.indices for s in sets["right"].slices])] @ axis).max() < 0.4
+    strict = SAMPLER.build({"name": "cross_slice", "min_axial_normal": 0.4})
+    loose = SAMPLER.build({"name": "cross_slice", "min_axial_normal": -1.0})
+    a = strict.sample_slice(cloud, sets["right"], 1, r_dir, CTX, np.random.default_rng(0))
+    b = loose.sample_slice(cloud, sets["right"], 1, r_dir, CTX, np.random.default_rng(0))
+    assert len(a) > 0 and np.array_equal(a.idx, b.idx)
+    c = strict.sample_slice(cloud, sets["left"], 1, r_dir, CTX, np.random.default_rng(0))
+    assert len(c) > 0 and (cloud.normals[c.idx.ravel()] @ -axis).min() >= 0.4

@@ -65,6 +65,7 @@ class _TripletSampler:
 
     def __init__(self, config):
         self.config = config
+        self._caps: dict = {}  # (slices, cloud) ids -> (end cap visible, slices, cloud)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config!r})"
@@ -145,7 +146,32 @@ class _TripletSampler:
         if len(st) == 0 or len(sf) < 2:
             return empty_triplets(slices.side, level)
         outward = np.asarray(slices.axis) * (1.0 if slices.side == "right" else -1.0)
+        if not self._end_cap_visible(cloud, slices, r_dir, outward):
+            outward = None  # the filter would leave this hand nothing: sample as the paper does
         return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng, outward)
+
+    def _end_cap_visible(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, outward: np.ndarray) -> bool:
+        """Whether some level of this hand's slices has a thumb point and two finger points
+        that pass ``min_axial_normal``.  A partial scan may not see an end cap at all (a box
+        seen from the front shows no end face): the end-cap preference then falls back to every
+        point, for the whole hand, so that clouds that do show the caps sample exactly as before."""
+        lim = getattr(self.config, "min_axial_normal", -1.0)
+        if lim <= -1.0:
+            return True
+        key = (id(slices), id(cloud))
+        hit = self._caps.get(key)
+        if hit is None:
+            N = cloud.normals
+            seen = False
+            for level in range(len(slices.slices)):
+                st, sf = self.pools(cloud, slices, level, r_dir)
+                if (N[st] @ outward >= lim).any() and (N[sf] @ outward >= lim).sum() >= 2:
+                    seen = True
+                    break
+            if len(self._caps) >= 4:  # one query's two hands, and the one before
+                self._caps.clear()
+            hit = self._caps[key] = (seen, slices, cloud)  # held, so their ids are not reused
+        return hit[0]
 
     def sample(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, ctx: SearchContext, rng: np.random.Generator) -> list[Triplets]:
         """Triplets of every level of ``slices``, in level order."""
