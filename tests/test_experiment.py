@@ -413,8 +413,11 @@ def test_bench_runner_prints_the_figures_of_each_executor(tmp_path):
 def test_ctrl_c_leaves_whole_rows_and_the_run_resumes(tmp_path):
     write(tmp_path / "long.yaml", {**BASE, "name": "long", "trials": 60, "executor": {"name": "process", "workers": 2}})
     csv_path = tmp_path / "results" / "long" / "trials.csv"
+    # SIGINT back to its default: a job started in the background (as CI may run this suite)
+    # inherits SIGINT ignored, and Python then never raises KeyboardInterrupt
     p = subprocess.Popen([sys.executable, "-m", "toolkit", "run", "long.yaml"], cwd=tmp_path, text=True,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     t0 = time.time()
     while time.time() - t0 < 120 and not (csv_path.exists() and csv_path.read_text().count("\n") >= 4):
         time.sleep(0.05)
