@@ -182,6 +182,10 @@ def test_shipped_experiment_files_are_valid():
     assert {o.label for o in abl.objects} == set(catalog_names())
     assert {v.config()["ik"]["name"] for v in abl.variants} == {"transpose", "dls", "pybullet", "lm", "analytic"}
     assert abl.stages == ("contacts", "ik") and abl.executor.name == "process"
+    smp = load_experiment(REPO / "experiments" / "samplers.yaml")
+    assert {o.label for o in smp.objects} == set(catalog_names())
+    assert {v.config()["sampler"]["name"] for v in smp.variants} == {"cross_slice", "opposed", "random"}
+    assert {v.config()["ik"]["name"] for v in smp.variants} == {"analytic"}
 
 
 # ----------------------------------------------------------------------------- model
