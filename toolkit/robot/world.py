@@ -603,7 +603,8 @@ class World:
         a = self._states
         if a is None:  # (m, 7): COM position, quaternion xyzw; cached until the next set_q
             sts = p.getLinkStates(self.robot, self._col_link_list, **self._kw())
-            a = self._states = np.array([s[0] + s[1] for s in sts])
+            n = len(sts)
+            a = self._states = np.fromiter(itertools.chain.from_iterable(s[0] + s[1] for s in sts), float, 7 * n).reshape(n, 7)
         qv, qw = a[:, 3:6], a[:, 6:7]
         t = 2.0 * _cross(qv, local)
         return a[:, :3] + local + qw * t + _cross(qv, t)
