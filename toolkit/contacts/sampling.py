@@ -155,7 +155,7 @@ class _TripletSampler:
         that pass ``min_axial_normal``.  A partial scan may not see an end cap at all (a box
         seen from the front shows no end face): the end-cap preference then falls back to every
         point, for the whole hand, so that clouds that do show the caps sample exactly as before."""
-        lim = getattr(self.config, "min_axial_normal", -1.0)
+        lim = self.config.min_axial_normal
         if lim <= -1.0:
             return True
         key = (id(slices), id(cloud))

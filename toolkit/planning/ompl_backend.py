@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import CountingCheck, PlanProblem, SearchOutcome
+from .base import RECHECK_STEP_M, CountingCheck, PlanProblem, SearchOutcome
 from .path import segment_is_valid, segment_is_valid_fine
 
 _lock = threading.RLock()
@@ -166,7 +166,6 @@ def run(
     termination: Termination | None = None,
     shortcut_attempts: int = 0,
     straight_line_first: bool = True,
-    recheck_step_m: float = 0.01,
 ) -> SearchOutcome:
     """Seed, build, solve, simplify, and read back one OMPL query.
 
@@ -184,7 +183,7 @@ def run(
             if segment_is_valid(problem.start, problem.goal, problem.resolution_rad, check):
                 return SearchOutcome(True, line, "ok", {"straight_line": True})
         # with a displacement the line is checked at the re-check's spacing: once, not twice
-        elif segment_is_valid_fine(problem.start, problem.goal, check, problem.displacement, recheck_step_m):
+        elif segment_is_valid_fine(problem.start, problem.goal, check, problem.displacement, RECHECK_STEP_M):
             return SearchOutcome(True, line, "ok", {"straight_line": True}, rechecked=True)
     with _lock:
         ob, og, ou = ompl()

@@ -30,7 +30,7 @@ from pydantic import Field
 
 from ..registry import PLANNER
 from . import ompl_backend
-from .base import RECHECK_STEP_M, CountingCheck, PlannerConfig, PlanProblem, Planner, SearchOutcome
+from .base import CountingCheck, PlannerConfig, PlanProblem, Planner, SearchOutcome
 from .path import joint_steps, lerp, segment_fractions
 
 RANGE_DOC = "longest tree extension, rad (L2); 0 = OMPL's default (20% of the joint-space diagonal)"
@@ -96,7 +96,6 @@ class _OmplPlanner(Planner):
             termination=self._termination(),
             shortcut_attempts=self.config.shortcut_attempts if self.config.simplify else 0,
             straight_line_first=self.config.straight_line_first,
-            recheck_step_m=RECHECK_STEP_M,
         )
 
 

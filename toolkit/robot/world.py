@@ -726,10 +726,10 @@ class World:
 
     def _certified(self, allowed: tuple[str, ...], margin: float) -> tuple[bool, bool]:
         """(support, object): True when every link's bounding sphere is farther than its
-        threshold (plus CERTIFY_EPS_M) from the support's top plane, or from the object by the
-        lower bound of its signed-distance grid (plus a voxel of the interior grid, whose probes
-        :meth:`object_collisions` also reads).  Conservative: True only where the exact queries
-        find nothing."""
+        threshold (plus CERTIFY_EPS_M) from the support box (its largest per-axis gap), or from
+        the object (the gap to its bounding box, else the lower bound of its signed-distance
+        grid, plus a voxel of the interior grid, whose probes :meth:`object_collisions` also
+        reads).  Conservative: True only where the exact queries find nothing."""
         centre = self._link_centres()
         sup = self.support_id is None
         if not sup:  # the largest per-axis gap to the box is at most the distance to it
