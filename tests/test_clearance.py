@@ -36,6 +36,27 @@ def test_signed_distance_matches_exact_distance():
     assert np.median(cos) > 0.98
 
 
+@pytest.mark.parametrize("name", ["bunny", "ironmanmask", "pan"])
+def test_signed_distance_lower_bound_is_below_the_exact_distance(name):
+    """The bound the World's collision certificate trusts: never above trimesh's exact signed
+    distance, on and near the surface (where the grid errs most), inside, and off the grid;
+    and not far below it (a useless bound would certify nothing)."""
+    from toolkit.objects import load_object
+
+    mesh = load_object(name).mesh
+    sdf = SignedDistance.from_mesh(mesh)
+    rng = np.random.default_rng(3)
+    pts = np.vstack([
+        mesh.sample(3000) + rng.normal(0.0, 0.004, (3000, 3)),  # the surface, both sides
+        mesh.bounds[0] - 0.2 + rng.random((2000, 3)) * (mesh.extents + 0.4),  # the box, the grid and beyond
+    ])
+    exact = -trimesh.proximity.signed_distance(mesh, pts)  # trimesh: positive inside
+    lb = sdf.lower_bound(pts)
+    assert np.all(lb <= exact + 1e-9), float((lb - exact).max())
+    near = np.abs(exact) < 0.05
+    assert np.median(exact[near] - lb[near]) < 3 * sdf.pitch
+
+
 def test_signed_distance_outside_the_grid_grows():
     mesh = trimesh.creation.box([0.2, 0.2, 0.2])
     sdf = SignedDistance.from_mesh(mesh)

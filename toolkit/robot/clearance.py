@@ -27,8 +27,8 @@ from .description import SIDES
 
 SDF_PITCH_M = 0.005  # grid pitch of the object's signed distance
 SDF_PAD_M = 0.06  # the grid reaches this far outside the object's bounds
-#: error bound of the grid's distances, in pitches (surface placed within a cell by the
-#: occupancy, plus half a cell of node-to-node offset); measured errors: median 1.4 mm at 5 mm
+#: what SignedDistance.lower_bound subtracts, in pitches: the half diagonal of a cell (0.87)
+#: the mesh may fill anywhere, plus slack for a surface cell the samples missed
 SDF_ERROR_PITCHES = 1.5
 HAND_LINKS = ("hand_support", "palm_link") + tuple(f"link_{k}.0" for k in range(16)) + tuple(f"link_{k}.0_tip" for k in (3, 7, 11, 15))
 WRIST_LINKS = ("wrist_1_link", "wrist_2_link", "wrist_3_link")
@@ -48,6 +48,9 @@ class SignedDistance:
     pitch: float
     values: np.ndarray  # (nx, ny, nz) metres
     pad: float = 0.0  # the grid reaches at least this far beyond the mesh's bounds
+    #: (nx, ny, nz) distance from each node to the nearest node of a cell the mesh occupies
+    #: (interior or surface); what :meth:`lower_bound` reads.  None: ``values`` stand in
+    outer: np.ndarray | None = None
 
     @classmethod
     def from_mesh(cls, mesh, pitch: float = SDF_PITCH_M, pad: float = SDF_PAD_M) -> "SignedDistance":
@@ -68,16 +71,23 @@ class SignedDistance:
         return np.array([a * sx + b * sy + e * sz for a in (0, 1) for b in (0, 1) for e in (0, 1)])
 
     def lower_bound(self, pts: np.ndarray) -> np.ndarray:
-        """(m,) a distance that the true signed distance at ``pts`` is not below: the nearest
-        node's value, less the distance to that node (the distance is 1-Lipschitz) and
-        :data:`SDF_ERROR_PITCHES` pitches of grid error; off the grid, the distance to the
-        grid's box plus its padding (the object is inside the padding)."""
+        """(m,) a distance that the true distance from ``pts`` to the mesh is not below: at the
+        nearest node, the distance to the nearest occupied cell's node (:attr:`outer`), less
+        the distance to that node (distances are 1-Lipschitz) and :data:`SDF_ERROR_PITCHES`
+        pitches (a cell's half diagonal, 0.87, and slack for surface cells the samples
+        missed); in an occupied cell, the signed value (at most 0) less the same; off the grid,
+        the distance to the grid's box plus its padding (the mesh is inside the padding)."""
         pts = np.asarray(pts, dtype=float)
         g = np.rint((pts - self.lo) * (1.0 / self.pitch))
         hi = np.array(self.values.shape) - 1
         gc = np.clip(g, 0, hi)
         dv = pts - (self.lo + gc * self.pitch)
-        lb = self.values[tuple(gc.astype(int).T)] - np.sqrt(np.einsum("ij,ij->i", dv, dv)) - SDF_ERROR_PITCHES * self.pitch
+        node = tuple(gc.astype(int).T)
+        d = self.values[node]
+        if self.outer is not None:  # inside (an occupied cell): the signed values, at most 0
+            o = self.outer[node]
+            d = np.where(o > 0, o, np.minimum(d, 0.0))
+        lb = d - np.sqrt(np.einsum("ij,ij->i", dv, dv)) - SDF_ERROR_PITCHES * self.pitch
         off = (g != gc).any(axis=1)
         if off.any():
             out = np.maximum(np.maximum(self.lo - pts[off], pts[off] - (self.lo + hi * self.pitch)), 0.0)
@@ -133,19 +143,25 @@ def _build_sdf(mesh, pitch: float, pad: float) -> SignedDistance:
     lo = np.asarray(mesh.bounds[0], float) - pad
     hi = np.asarray(mesh.bounds[1], float) + pad
     shape = np.ceil((hi - lo) / pitch).astype(int) + 1
+    import trimesh
+
+    # the cells the surface passes through (dense surface samples, fixed seed)
+    n = int(min(2_000_000, max(20_000, mesh.area / pitch**2 * 16)))
+    pts = trimesh.sample.sample_surface(mesh, n, seed=0)[0]
+    ijk = np.clip(np.round((pts - lo) / pitch).astype(int), 0, shape - 1)
+    surface = np.zeros(shape, dtype=bool)
+    surface[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
     inside = interior_occupancy(mesh, lo, pitch, shape) if mesh.is_watertight else None
     if inside is None or not inside.any():
-        # a shell: the cells the surface passes through (dense surface samples)
-        n = int(min(2_000_000, max(20_000, mesh.area / pitch**2 * 8)))
-        pts = mesh.sample(n)
-        ijk = np.clip(np.round((pts - lo) / pitch).astype(int), 0, shape - 1)
-        inside = np.zeros(shape, dtype=bool)
-        inside[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+        inside = surface  # a shell
     out_d = ndimage.distance_transform_edt(~inside, sampling=pitch)
     in_d = ndimage.distance_transform_edt(inside, sampling=pitch)
     # node-to-node distances put the surface half a pitch from the cells on either side
     values = np.where(inside, -(in_d - 0.5 * pitch), out_d - 0.5 * pitch)
-    return SignedDistance(lo, pitch, values, pad)
+    # the certificate's distance: to the nearest cell the object occupies, surface cells
+    # included (a wall thinner than a pitch can leave no node inside by ray parity)
+    outer = ndimage.distance_transform_edt(~(inside | surface), sampling=pitch)
+    return SignedDistance(lo, pitch, values, pad, outer)
 
 
 # --------------------------------------------------------------------------- link spheres
