@@ -20,8 +20,9 @@ PyBullet's own self-collision flag:
 
 ``in_collision`` (the planner's and IK's yes/no query) first tries to certify the support and
 the object clear without PyBullet: each link's bounding sphere against the support box
-(per-axis gap) and against the object's signed-distance grid (a lower bound: nearest node less
-its distance and 1.5 pitches of error, or the bounding box off the grid).  Only what is not
+(per-axis gap) and against the object's bounding box, then its signed-distance grid
+(``SignedDistance.lower_bound``: at the nearest node, the distance to the nearest cell the object
+occupies, surface cells included, less the node's distance and 1.5 pitches).  Only what is not
 certified goes to the exact queries, so the answer is theirs (``tests/test_world.py`` compares
 them on 800 configurations; 16.5k on the 11 catalog objects agreed).  With ``pairs`` (e.g.
 ``moving_pairs`` of the arm joints) it checks only the self pairs those joints move.
