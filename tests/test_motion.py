@@ -121,3 +121,20 @@ def test_obstacle_is_gone_around_or_reported(model):
             q[arm] = x
             assert not _independent_collisions(w, q, allow_touch=False)
         assert len(res.waypoints) > 2  # it did not go straight through
+
+
+def test_bench_plan_prints_the_plan_stage_figures():
+    from typer.testing import CliRunner
+
+    from toolkit.cli import app
+
+    res = CliRunner().invoke(app, ["bench", "plan", "--objects", "package", "--seeds", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.stdout)
+    assert [r["object"] for r in rows] == ["package", "all"]
+    for r in rows:
+        assert r["queries"] == 1 and r["planned"] <= r["ik_solved"] <= 1
+        if r["planned"]:
+            assert r["plan_pct_of_ik"] == 100.0 and r["planning_ms_median"] > 0 and r["path_rad_median"] > 0
+    bad = CliRunner().invoke(app, ["bench", "plan", "--objects", "package", "--planner", "nosuch"])
+    assert bad.exit_code == 2 and "unknown strategy 'nosuch'" in bad.output

@@ -243,6 +243,49 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
     return rows
 
 
+def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None, execute: bool = False) -> list[dict]:
+    """Every stage up to the plan (or the execution) on catalog objects, as ``toolkit grasp``
+    runs it: per object, the queries whose IK was solved, those planned, the plan stage's time
+    (pre-grasp, transit, re-check; median and 90th percentile), the path length and, with
+    ``execute``, the lifts; a last row ``all`` over every query.  ``planner``: a planner
+    strategy name instead of the default."""
+    from .catalog import catalog_names
+    from .objects import load_object
+    from .pipeline import resolve_pipeline, run_query
+
+    names = catalog_names() if objects == "all" else [s.strip() for s in objects.split(",") if s.strip()]
+    pipe = resolve_pipeline({"planner": {"name": planner}} if planner else {})
+    stage = "execute" if execute else "plan"
+    runs: dict[str, list] = {}
+    for name in names:
+        obj = load_object(name)
+        runs[name] = [run_query(obj, pipe, seed=s, stages=stage) for s in range(seeds)]
+
+    def row(label: str, res: list) -> dict:
+        solved = [r for r in res if r.ik and r.ik["success"]]
+        planned = [r for r in solved if r.plan and r.plan["success"]]
+        t = [r.timings.planning for r in solved]
+        lengths = [float(np.linalg.norm(np.diff(np.asarray(r.plan["waypoints"]), axis=0), axis=1).sum()) for r in planned]
+        out = {
+            "object": label,
+            "queries": len(res),
+            "ik_solved": len(solved),
+            "planned": len(planned),
+            "plan_pct_of_ik": 100.0 * len(planned) / len(solved) if solved else float("nan"),
+            "planning_ms_median": float(np.median(t)) if t else float("nan"),
+            "planning_ms_p90": float(np.percentile(t, 90)) if t else float("nan"),
+            "path_rad_median": float(np.median(lengths)) if lengths else float("nan"),
+        }
+        if execute:
+            out["lifted"] = sum(bool(r.execution and r.execution["lifted"]) for r in planned)
+        out["failed"] = ",".join(sorted({r.failed_stage for r in res if not r.success})) or "-"
+        return out
+
+    rows = [row(name, res) for name, res in runs.items()]
+    rows.append(row("all", [r for res in runs.values() for r in res]))
+    return rows
+
+
 #: the experiment ``toolkit bench runner`` runs by default
 BENCH_EXPERIMENT = Path(__file__).resolve().parents[1] / "experiments" / "quick.yaml"
 

@@ -291,6 +291,26 @@ def bench_metric(
     _emit(rows, as_json, "force-closure metric")
 
 
+@bench_app.command("plan")
+def bench_plan(
+    objects: str = typer.Option("all", help="catalog names, comma separated, or 'all'"),
+    seeds: int = typer.Option(2, min=1, help="seeds per object"),
+    planner: Optional[str] = typer.Option(None, help="planner strategy (default: the pipeline's)"),
+    execute: bool = typer.Option(False, "--execute", help="also execute the planned grasps in physics"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Every stage up to the plan (or the execution): IK solved, planned, planning time, lifts."""
+    from .bench import bench_plan as run
+    from .errors import ToolkitError
+
+    with stdout_to_stderr(as_json):
+        try:
+            rows = run(objects, seeds, planner, execute)
+        except ToolkitError as e:
+            _fail(str(e))
+    _emit(rows, as_json, f"plan stage ({seeds} seeds per object{', executed' if execute else ''})")
+
+
 @bench_app.command("ik")
 def bench_ik(
     solvers: str = typer.Option("transpose,dls,lm,pybullet,analytic", help="IK solvers, comma separated"),
