@@ -70,7 +70,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..errors import InputError
 from .description import FINGERS, SIDES
 from .ik import damped_step
-from .kinematics import Kinematics, load_kinematics
+from .kinematics import JointOrder, Kinematics, joint_permutation, load_kinematics
 from .urdf import FINGER_JOINT_NUMBERS, ROBOT_URDF, RobotModel
 
 GRAVITY_M_S2 = 9.81
@@ -286,7 +286,7 @@ def path_durations(model: RobotModel, path: np.ndarray, arm_speed: float, finger
 
 # ------------------------------------------------------------------------------------ kinematics
 @dataclass
-class _Robot:
+class _Robot(JointOrder):
     """Index maps between the World's PyBullet body, the RobotModel order and Pinocchio's."""
 
     model: RobotModel
@@ -310,10 +310,7 @@ class _Robot:
         joints = [by_name[j] for j in model.joint_names]
         urdf = None if Path(model.urdf).resolve() == ROBOT_URDF.resolve() else str(model.urdf)
         kin = load_kinematics(urdf)
-        names = list(kin.joint_names)
-        if sorted(names) != sorted(model.joint_names):
-            raise InputError("the kinematics model and the robot model disagree on the joint names")
-        perm = np.array([names.index(j) for j in model.joint_names])
+        perm = joint_permutation(kin, model.joint_names)
         touch = []
         for s in SIDES:
             for f in FINGERS:
@@ -329,14 +326,6 @@ class _Robot:
             {s: world.link_index(model.palm_links[s]) for s in SIDES},
             [world.link_index(n) for n in model.link_names if any(n.startswith(f"{s}_link_") for s in SIDES)],
         )
-
-    def to_kin(self, q_model: np.ndarray) -> np.ndarray:
-        q = np.empty(len(q_model))
-        q[self.perm] = q_model
-        return q
-
-    def to_model(self, q_kin: np.ndarray) -> np.ndarray:
-        return np.asarray(q_kin)[self.perm]
 
 
 def pad_normals(robot: _Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

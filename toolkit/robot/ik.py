@@ -27,7 +27,7 @@ from pydantic import Field
 from ..errors import ConfigError
 from ..registry import IK, StrategyConfig
 from .description import FINGERS
-from .kinematics import Kinematics, SideTargets
+from .kinematics import JointOrder, Kinematics, SideTargets, joint_permutation
 
 
 class IKConfig(StrategyConfig):
@@ -127,7 +127,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class IKWorld:
+class IKWorld(JointOrder):
     """What a solver may use of the simulator: the PyBullet world, the robot model, and the
     mapping between the model's joint order (World, JSON) and the kinematics' order."""
 
@@ -137,13 +137,7 @@ class IKWorld:
 
     @classmethod
     def create(cls, world, model, kin: Kinematics) -> "IKWorld":
-        names = list(kin.joint_names)
-        if sorted(names) != sorted(model.joint_names):
-            raise ConfigError("the kinematics model and the robot model disagree on the joint names")
-        return cls(world, model, np.array([names.index(n) for n in model.joint_names]))
-
-    def to_model(self, q_kin: np.ndarray) -> np.ndarray:
-        return np.asarray(q_kin)[self.perm]
+        return cls(world, model, joint_permutation(kin, model.joint_names))
 
     def arm_collides(self, pb: "SideProblem", x: np.ndarray) -> bool:
         """Self-collision of the robot with the side's arm joints at ``x[:6]`` and its fingers
@@ -152,11 +146,6 @@ class IKWorld:
         q[pb.dofs[:6]] = x[:6]
         self.world.set_q(self.to_model(q))
         return bool(self.world.self_collisions(0.0, first=True))
-
-    def to_kin(self, q_model: np.ndarray) -> np.ndarray:
-        q = np.empty(len(q_model))
-        q[self.perm] = q_model
-        return q
 
 
 class _Solver:

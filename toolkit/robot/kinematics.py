@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ConfigError
 from .description import FINGERS, SIDES
 from .urdf import FINGER_JOINT_NUMBERS, UR5_JOINTS
 
@@ -27,6 +28,30 @@ def arm_joint_names(side: str) -> list[str]:
 
 def contact_frame(side: str, finger: str) -> str:
     return f"{side}_{finger}_contact"
+
+
+def joint_permutation(kin: "Kinematics", model_joint_names) -> np.ndarray:
+    """``perm`` with model joint i at kinematics index perm[i]; ConfigError when the two
+    models do not have the same joints."""
+    names = list(kin.joint_names)
+    if sorted(names) != sorted(model_joint_names):
+        raise ConfigError("the kinematics model and the robot model disagree on the joint names")
+    return np.array([names.index(n) for n in model_joint_names])
+
+
+class JointOrder:
+    """Conversions between the RobotModel joint order (World, JSON) and the kinematics' order
+    for a class with a ``perm`` (:func:`joint_permutation`)."""
+
+    perm: np.ndarray
+
+    def to_kin(self, q_model: np.ndarray) -> np.ndarray:
+        q = np.empty(len(q_model))
+        q[self.perm] = q_model
+        return q
+
+    def to_model(self, q_kin: np.ndarray) -> np.ndarray:
+        return np.asarray(q_kin)[self.perm]
 
 
 class Kinematics:
