@@ -32,8 +32,15 @@ from scipy.optimize import minimize
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
-from toolkit.contacts.metric import FerrariCanny, hull_epsilon, primitive_wrenches, strict_force_closure
+from toolkit.contacts.metric import (
+    FerrariCanny,
+    hull_epsilon,
+    hull_nearest_facets,
+    primitive_wrenches,
+    strict_force_closure,
+)
 from toolkit.contacts.types import Quality
+from toolkit.pipeline import run_query
 
 SEMI_AXES = np.array([0.15, 0.095, 0.095])
 CENTRE = np.array([0.1, 0.55, 0.3])
@@ -466,6 +473,50 @@ def test_screen_rejects_only_grasps_really_below_threshold():
             assert scr.value == full.value  # a hull was built: the exact value
             assert scr.accepted == full.accepted
     assert screened_out >= 10 and passed >= 10
+
+
+def test_nearest_facets_are_supporting_planes_at_their_distance():
+    """hull_nearest_facets: the first distance is Q1; each normal is a unit direction along which
+    the wrenches reach exactly that facet's distance (the support function), in increasing order."""
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(40):
+        p, n = ellipsoid_contacts(rng)
+        W = primitive_wrenches(p, n, MU, EDGES, CENTRE, 1.0)
+        value, normals, dist = hull_nearest_facets(W, 6)
+        assert value == hull_epsilon(W)
+        if value == 0.0:
+            continue
+        checked += 1
+        assert dist[0] == pytest.approx(value, abs=1e-12) and np.all(np.diff(dist) >= 0)
+        assert np.allclose(np.linalg.norm(normals, axis=1), 1.0)
+        assert np.allclose((W @ normals.T).max(axis=0), dist, atol=1e-9)
+    assert checked >= 10
+
+
+def test_learned_facets_skip_hulls_without_changing_the_grasps(monkeypatch):
+    """The search screens later pairs along the nearest facets of hulls below the threshold: on
+    the pan (most pairs just below it) the same grasps come out, with several times fewer hulls."""
+    import toolkit.contacts.search as search
+
+    def run(learn: int):
+        calls = []
+        real = search.hull_nearest_facets
+
+        def counted(W, k):
+            calls.append(1)
+            return real(W, k)
+
+        monkeypatch.setattr(search, "LEARN_PER_HULL", learn)
+        monkeypatch.setattr(search, "hull_nearest_facets", counted)
+        out = [run_query("pan", seed=s, stages="contacts") for s in (0, 3)]
+        monkeypatch.undo()
+        return [(r.grasp.cloud_indices.tolist(), r.counts["pairs_tested"]) for r in out], len(calls)
+
+    grasps_off, hulls_off = run(0)
+    grasps_on, hulls_on = run(search.LEARN_PER_HULL)
+    assert grasps_on == grasps_off
+    assert hulls_on * 3 <= hulls_off, (hulls_on, hulls_off)
 
 
 def test_screen_off_when_no_directions():

@@ -10,7 +10,9 @@ about ``torque_origin`` and divided by ``torque_scale_m``.
 Order of work per candidate: an exact strict force-closure gate (rank 6 and a
 strictly positive combination giving zero wrench, via NNLS, ~50 us); a cheap
 upper bound of Q1 from the support function in fixed directions (rejects most
-grasps below the threshold without a hull); then the qhull hull.  A grasp not in
+grasps below the threshold without a hull); then the qhull hull. The search
+(:func:`toolkit.contacts.search.candidate_grasps`) also screens along the nearest
+facets of the hulls it found below the threshold (:func:`hull_nearest_facets`).  A grasp not in
 force closure, or whose hull is degenerate, scores exactly 0.
 """
 
@@ -95,6 +97,14 @@ def hull_epsilon(W: np.ndarray) -> float:
     qhull runs first with ``Q0`` (no pre-merging: 2.8x faster on 48 cone wrenches, and equal to
     the default options to 2e-16 on 582 random force-closure grasps); on a precision error it
     is rerun with scipy's defaults."""
+    return hull_nearest_facets(W, 0)[0]
+
+
+def hull_nearest_facets(W: np.ndarray, k: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """(:func:`hull_epsilon` of W, unit normals (<= k, 6) of the hull's k facets nearest the
+    origin, nearest first, and their distances from it). Along such a normal d the support
+    function of W is that facet's distance: any grasp whose wrenches reach no farther along d
+    has a Q1 no larger."""
     for opts in ("Q0", None):
         try:
             hull = ConvexHull(W, qhull_options=opts) if opts else ConvexHull(W)
@@ -102,10 +112,14 @@ def hull_epsilon(W: np.ndarray) -> float:
         except (QhullError, ValueError):
             continue
     else:
-        return 0.0
+        return 0.0, np.zeros((0, W.shape[1])), np.zeros(0)
     # equations: normal . x + offset <= 0 inside, normals unit length
     d = -hull.equations[:, -1]
-    return float(max(d.min(), 0.0))
+    value = float(max(d.min(), 0.0))
+    if k <= 0:
+        return value, np.zeros((0, W.shape[1])), np.zeros(0)
+    near = np.argsort(d, kind="stable")[:k]
+    return value, hull.equations[near, :-1], d[near]
 
 
 def _sphere_directions(k: int, seed: int = 12345) -> np.ndarray:

@@ -21,6 +21,7 @@ from ..registry import SAMPLER, StrategyConfig
 from .types import Cloud, SearchContext, SliceSet, Triplets, empty_triplets
 
 BITMAP_MAX = 20_000_000  # ID-space size up to which drawn IDs are kept in a bitmap
+MIN_BATCH, MAX_BATCH = 64, 16_384  # combinations drawn per numpy pass
 
 
 def split_thumb_fingers(cloud: Cloud, indices: np.ndarray, r_dir: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
@@ -79,11 +80,14 @@ class _TripletSampler:
         ix = slices.slices[level].indices
         return split_thumb_fingers(cloud, ix, self.thumb_direction(r_dir), self.config.normal_margin)
 
-    def draw(self, cloud, st, sf, ctx, rng, n_wanted: int, max_draws: int, outward=None):
+    def draw(self, cloud, st, sf, ctx, rng, n_wanted: int, max_draws: int):
         """Draw distinct (thumb, f, f') combinations at random until ``n_wanted`` pass the checks
         or ``max_draws`` combinations were drawn or every combination was seen.
-        ``outward``: the approach axis pointing out of this hand's extreme (for ``min_axial_normal``).
-        Returns (idx (m,3) thumb,index,middle, triangle quality Q (m,)) in draw order."""
+        Returns (idx (m,3) thumb,index,middle, triangle quality Q (m,)) in draw order.
+
+        Draws come in batches sized by the share of draws that passed so far (twice what that
+        rate says the rest needs, at least MIN_BATCH, at most MAX_BATCH): a slice where few
+        combinations pass costs a few numpy passes, not one per 64 draws."""
         nt_, nf = len(st), len(sf)
         total = nt_ * comb(nf, 2)
         # CheckId: a bitmap over the ID space (IDs t*nf*nf + lo*nf + hi) while it is small,
@@ -95,7 +99,8 @@ class _TripletSampler:
         n_ok, drawn = 0, 0
         P = cloud.points
         while n_ok < n_wanted and drawn < max_draws and n_seen < total:
-            b = int(min(max(2 * (n_wanted - n_ok), 64), max_draws - drawn))
+            rate = (n_ok + 1) / (drawn + 1) if drawn else 1.0
+            b = int(min(max(2 * (n_wanted - n_ok) / rate, MIN_BATCH), MAX_BATCH, max_draws - drawn))
             t = rng.integers(nt_, size=b)
             f1 = rng.integers(nf, size=b)
             f2 = rng.integers(nf, size=b)
@@ -122,10 +127,6 @@ class _TripletSampler:
                 Nn = cloud.normals
                 ok &= (Nn[it] * Nn[ia]).sum(axis=1) <= self.config.max_normal_dot
                 ok &= (Nn[it] * Nn[ib]).sum(axis=1) <= self.config.max_normal_dot
-            if self.config.min_axial_normal > -1.0 and outward is not None:  # contacts on the end cap
-                Nn = cloud.normals
-                lim = self.config.min_axial_normal
-                ok &= (Nn[it] @ outward >= lim) & (Nn[ia] @ outward >= lim) & (Nn[ib] @ outward >= lim)
             it, ia, ib, q = it[ok], ia[ok], ib[ok], q[ok]
             ii, im = label_fingers(P[it], P[ia], P[ib], ia, ib)
             take = slice(0, max(n_wanted - n_ok, 0))
@@ -146,9 +147,18 @@ class _TripletSampler:
         if len(st) == 0 or len(sf) < 2:
             return empty_triplets(slices.side, level)
         outward = np.asarray(slices.axis) * (1.0 if slices.side == "right" else -1.0)
-        if not self._end_cap_visible(cloud, slices, r_dir, outward):
-            outward = None  # the filter would leave this hand nothing: sample as the paper does
-        return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng, outward)
+        lim = self.config.min_axial_normal
+        if lim > -1.0 and self._end_cap_visible(cloud, slices, r_dir, outward):
+            # min_axial_normal is a test of each point on its own: the pools keep the points that
+            # pass it, so the draws (uniform over the combinations left, as rejection would give)
+            # are not spent on combinations it would reject, and a level without an end-cap thumb
+            # costs nothing
+            N = cloud.normals
+            st, sf = st[N[st] @ outward >= lim], sf[N[sf] @ outward >= lim]
+            if len(st) == 0 or len(sf) < 2:
+                return empty_triplets(slices.side, level)
+        # (else the filter would leave this hand nothing: it samples as the paper does)
+        return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng)
 
     def _end_cap_visible(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, outward: np.ndarray) -> bool:
         """Whether some level of this hand's slices has a thumb point and two finger points
@@ -177,9 +187,9 @@ class _TripletSampler:
         """Triplets of every level of ``slices``, in level order."""
         return [self.sample_slice(cloud, slices, k, r_dir, ctx, rng) for k in range(len(slices.slices))]
 
-    def sample_level(self, cloud, side, level, st, sf, ctx, rng, outward=None) -> Triplets:
+    def sample_level(self, cloud, side, level, st, sf, ctx, rng) -> Triplets:
         n = self.n_target(st, sf)
-        idx, q = self.draw(cloud, st, sf, ctx, rng, n, self.config.max_draw_factor * n, outward)
+        idx, q = self.draw(cloud, st, sf, ctx, rng, n, self.config.max_draw_factor * n)
         return Triplets(side, level, idx, -np.arange(len(idx), dtype=float))
 
 
@@ -230,10 +240,10 @@ class OpposedSampler(_TripletSampler):
         pool_factor: int = Field(4, ge=1, description="candidates drawn per triplet kept")
         quality_weight: float = Field(0.25, ge=0.0, description="weight of the triangle quality in the score")
 
-    def sample_level(self, cloud, side, level, st, sf, ctx, rng, outward=None) -> Triplets:
+    def sample_level(self, cloud, side, level, st, sf, ctx, rng) -> Triplets:
         n = self.n_target(st, sf)
         pool = n * self.config.pool_factor
-        idx, q = self.draw(cloud, st, sf, ctx, rng, pool, self.config.max_draw_factor * pool, outward)
+        idx, q = self.draw(cloud, st, sf, ctx, rng, pool, self.config.max_draw_factor * pool)
         if len(idx) == 0:
             return empty_triplets(side, level)
         N = cloud.normals

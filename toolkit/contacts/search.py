@@ -13,10 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .metric import FerrariCanny, hull_epsilon, strict_force_closure
+from .metric import FerrariCanny, hull_nearest_facets, strict_force_closure
 from .types import Cloud, Grasp, Triplets
 
 SCREEN_CHUNK = 4096  # pairs screened per vectorised block
+#: a hull below the threshold lends the screen the normals of up to this many of its facets
+#: nearest the origin (those nearer than the threshold) ...
+LEARN_PER_HULL = 16
+#: ... and the screen keeps the latest this many
+LEARN_MAX = 128
 
 
 @dataclass
@@ -54,7 +59,12 @@ def candidate_grasps(
     For the Ferrari-Canny metric with torques about the object, the support function
     of every triplet's cone wrenches is computed once, so the upper bound of Q1 for all
     pairs of a level pair is one vectorised max/min; only pairs whose bound reaches the
-    threshold get the exact gate and a hull.  Other metrics are evaluated pair by pair.
+    threshold get the exact gate and a hull.  A hull below the threshold lends the screen the
+    normals of its facets nearer the origin than the threshold: along such a normal the pair's
+    Q1 is at most its wrenches' support, so a later pair that reaches no farther along one of
+    them is rejected without a hull (an object whose grasps share a weak direction, like the
+    pan's, needs a few hulls instead of a hundred; the grasps found are the same).  Other
+    metrics are evaluated pair by pair.
 
     ``exclude(triplets)``, when given, is asked before each block for a bool mask of the
     triplets that can no longer be part of a grasp (their hand's IK failed): their pairs
@@ -71,6 +81,8 @@ def candidate_grasps(
         origin, scale = metric.frame(P[:6], o, radius)
         U = metric._dirs
         thr = metric.config.threshold
+        learned = np.zeros((LEARN_MAX, 6))  # facet normals of hulls below the threshold (ring buffer)
+        n_learned = 0
 
         def supports(t: Triplets) -> tuple[np.ndarray, np.ndarray]:
             pts = P[t.idx.reshape(-1)]
@@ -113,11 +125,16 @@ def candidate_grasps(
                     if exclude is not None and (exclude(tr)[a] or exclude(tl)[b]):
                         continue  # a hand's IK failed for this triplet since the block was screened
                     W = np.concatenate([Wr[a], Wl[b]])
+                    if n_learned and float((W @ learned[: min(n_learned, LEARN_MAX)].T).max(axis=0).min()) < thr:
+                        continue  # as weak as a grasp already rejected, along one of its facets
                     if not strict_force_closure(W):
                         continue
                     counts.hulls += 1
-                    value = hull_epsilon(W)
+                    value, near, dist = hull_nearest_facets(W, LEARN_PER_HULL)
                     if value < thr:
+                        for u in near[dist < thr]:
+                            learned[n_learned % LEARN_MAX] = u
+                            n_learned += 1
                         continue
                     counts.fc_pairs += 1
                     counts.pairs_tested = base + (upper.size if best_bound_first else int(h) + 1)
