@@ -495,11 +495,12 @@ def test_nearest_facets_are_supporting_planes_at_their_distance():
 
 
 def test_learned_facets_skip_hulls_without_changing_the_grasps(monkeypatch):
-    """The search screens later pairs along the nearest facets of hulls below the threshold: on
-    the pan (most pairs just below it) the same grasps come out, with several times fewer hulls."""
+    """The search screens later pairs along the nearest facets of hulls below the threshold and
+    bounds Q1 by circumscribed 4-edge cones first: on the pan (most pairs just below the threshold)
+    the same grasps come out as with neither, with several times fewer hulls."""
     import toolkit.contacts.search as search
 
-    def run(learn: int):
+    def run(learn: int, bound: bool):
         calls = []
         real = search.hull_nearest_facets
 
@@ -508,15 +509,32 @@ def test_learned_facets_skip_hulls_without_changing_the_grasps(monkeypatch):
             return real(W, k)
 
         monkeypatch.setattr(search, "LEARN_PER_HULL", learn)
+        monkeypatch.setattr(search, "BOUND_CONES", bound)
         monkeypatch.setattr(search, "hull_nearest_facets", counted)
         out = [run_query("pan", seed=s, stages="contacts") for s in (0, 3)]
         monkeypatch.undo()
         return [(r.grasp.cloud_indices.tolist(), r.counts["pairs_tested"]) for r in out], len(calls)
 
-    grasps_off, hulls_off = run(0)
-    grasps_on, hulls_on = run(search.LEARN_PER_HULL)
+    grasps_off, hulls_off = run(0, False)
+    grasps_on, hulls_on = run(search.LEARN_PER_HULL, True)
     assert grasps_on == grasps_off
     assert hulls_on * 3 <= hulls_off, (hulls_on, hulls_off)
+
+
+def test_circumscribed_four_edge_cones_bound_q1_from_above():
+    """The search's cheap bound: pyramids of 4 edges and half-width mu sqrt(2) contain the
+    friction cone, so their Q1 is never below that of 8 (or 16) edges; and not far above."""
+    rng = np.random.default_rng(9)
+    ratios = []
+    for _ in range(60):
+        p, n = ellipsoid_contacts(rng)
+        outer = hull_epsilon(primitive_wrenches(p, n, MU * np.sqrt(2.0), 4, CENTRE, 1.0))
+        for edges in (8, 16):
+            q = hull_epsilon(primitive_wrenches(p, n, MU, edges, CENTRE, 1.0))
+            assert outer >= q - 1e-12
+            if q > 0 and edges == 8:
+                ratios.append(outer / q)
+    assert len(ratios) >= 10 and np.median(ratios) < 1.6
 
 
 def test_screen_off_when_no_directions():

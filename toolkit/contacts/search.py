@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .metric import FerrariCanny, hull_nearest_facets, strict_force_closure
+from .metric import FerrariCanny, hull_nearest_facets, primitive_wrenches, strict_force_closure
 from .types import Cloud, Grasp, Triplets
 
 SCREEN_CHUNK = 4096  # pairs screened per vectorised block
@@ -22,13 +22,16 @@ SCREEN_CHUNK = 4096  # pairs screened per vectorised block
 LEARN_PER_HULL = 16
 #: ... and the screen keeps the latest this many
 LEARN_MAX = 128
+#: pairs past the gate get the Q1 of circumscribed 4-edge cones (an upper bound) before the hull
+BOUND_CONES = True
 
 
 @dataclass
 class SearchCounts:
     pairs_tested: int = 0  # right/left triplet pairs whose quality was bounded or computed
     fc_pairs: int = 0  # pairs in force closure with quality >= threshold (handed on)
-    hulls: int = 0  # qhull hulls built
+    hulls: int = 0  # qhull hulls of the cone wrenches built (exact Q1)
+    bound_hulls: int = 0  # qhull hulls of the circumscribed 4-edge cones built (upper bounds of Q1)
     search_s: float = 0.0  # time spent in this search (metric + bookkeeping)
 
 
@@ -59,7 +62,9 @@ def candidate_grasps(
     For the Ferrari-Canny metric with torques about the object, the support function
     of every triplet's cone wrenches is computed once, so the upper bound of Q1 for all
     pairs of a level pair is one vectorised max/min; only pairs whose bound reaches the
-    threshold get the exact gate and a hull.  A hull below the threshold lends the screen the
+    threshold get the exact gate, then the Q1 of circumscribed 4-edge cones (24 wrenches, an
+    upper bound at a fifth of the hull's cost), then a hull.  A hull below the threshold (either
+    kind) lends the screen the
     normals of its facets nearer the origin than the threshold: along such a normal the pair's
     Q1 is at most its wrenches' support, so a later pair that reaches no farther along one of
     them is rejected without a hull (an object whose grasps share a weak direction, like the
@@ -84,11 +89,26 @@ def candidate_grasps(
         learned = np.zeros((LEARN_MAX, 6))  # facet normals of hulls below the threshold (ring buffer)
         n_learned = 0
 
+        # a 4-sided pyramid of half-width mu * sqrt(2) circumscribes the friction cone, so it holds
+        # every linearised cone: the Q1 of its 24 wrenches (a hull ~5x cheaper than of 48) bounds
+        # the grasp's from above
+        bound_cones = BOUND_CONES and metric.config.cone_edges > 4
+
         def supports(t: Triplets) -> tuple[np.ndarray, np.ndarray]:
             pts = P[t.idx.reshape(-1)]
             nrm = N[t.idx.reshape(-1)]
             W = metric.wrenches(pts, nrm, origin, scale).reshape(len(t), -1, 6)  # (m, 3E, 6)
-            return W, (W @ U.T).max(axis=1)  # (m, K)
+            return W, (W @ U.T).max(axis=1)  # (m, 3E, 6), (m, K)
+
+        def bound_wrenches(idx: np.ndarray) -> np.ndarray:
+            """(24, 6) circumscribed-cone wrenches of the six contacts ``idx``."""
+            return primitive_wrenches(P[idx], N[idx], metric.config.mu * np.sqrt(2.0), 4, origin, scale)
+
+        def learn(normals: np.ndarray) -> None:
+            nonlocal n_learned
+            for u in normals:
+                learned[n_learned % LEARN_MAX] = u
+                n_learned += 1
 
         cache: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
 
@@ -129,12 +149,16 @@ def candidate_grasps(
                         continue  # as weak as a grasp already rejected, along one of its facets
                     if not strict_force_closure(W):
                         continue
+                    if bound_cones and n_learned:  # (an object whose first hull passes never pays for it)
+                        counts.bound_hulls += 1
+                        bound, near, dist = hull_nearest_facets(bound_wrenches(np.concatenate([tr.idx[a], tl.idx[b]])), LEARN_PER_HULL)
+                        if bound < thr:
+                            learn(near[dist < thr])
+                            continue
                     counts.hulls += 1
                     value, near, dist = hull_nearest_facets(W, LEARN_PER_HULL)
                     if value < thr:
-                        for u in near[dist < thr]:
-                            learned[n_learned % LEARN_MAX] = u
-                            n_learned += 1
+                        learn(near[dist < thr])
                         continue
                     counts.fc_pairs += 1
                     counts.pairs_tested = base + (upper.size if best_bound_first else int(h) + 1)
