@@ -25,6 +25,9 @@ COMBINATIONS = 120_000  # (thumb, index, middle) combinations kept in the tree
 NORMAL_WEIGHT_M = 0.03  # metres of feature distance per unit of pad-normal difference
 D_MIN_M = 0.02  # fingertip contacts closer than this are not a precision grasp
 D_MIN_INDEX_MIDDLE_M = 0.035  # index and middle side by side touch below this
+#: k-d tree queries are approximate: each neighbour returned is within (1 + this) of the true
+#: k-th nearest distance (0.5: 99% the same 16 neighbours on 200 queries, in half the time)
+QUERY_EPS = 0.5
 
 
 def triangle_features(P: np.ndarray, Z: np.ndarray) -> np.ndarray:
@@ -62,7 +65,7 @@ class HandDatabase:
         """(distances (k,), indices (k,)) of the configurations nearest to touching
         ``points`` (3, 3) with pads along ``inward`` (3, 3)."""
         f = triangle_features(points[None], inward[None])[0]
-        d, ix = self.tree.query(f, k=min(k, len(self.fingers)))
+        d, ix = self.tree.query(f, k=min(k, len(self.fingers)), eps=QUERY_EPS)
         return np.atleast_1d(d), np.atleast_1d(ix)
 
 

@@ -141,11 +141,21 @@ class IKWorld(JointOrder):
 
     def arm_collides(self, pb: "SideProblem", x: np.ndarray) -> bool:
         """Self-collision of the robot with the side's arm joints at ``x[:6]`` and its fingers
-        as in ``pb.q_base`` (PyBullet): the arm folding onto itself or the other arm."""
+        as in ``pb.q_base`` (PyBullet): the arm folding onto itself or the other arm.  Only the
+        pairs those six joints move are checked (not those inside the hand, or of the other arm)."""
         q = pb.q_base.copy()
         q[pb.dofs[:6]] = x[:6]
         self.world.set_q(self.to_model(q))
-        return bool(self.world.self_collisions(0.0, first=True))
+        return bool(self.world.self_collisions(0.0, first=True, pairs=self.arm_pairs(pb.dofs[:6])))
+
+    def arm_pairs(self, arm_dofs: np.ndarray) -> np.ndarray:
+        """Indices into the world's self pairs moved by the kinematics joints ``arm_dofs``."""
+        key = tuple(int(i) for i in arm_dofs)
+        cache = self.__dict__.setdefault("_arm_pairs", {})
+        if key not in cache:
+            model_joints = np.flatnonzero(np.isin(self.perm, arm_dofs))
+            cache[key] = self.world.moving_pairs(model_joints)
+        return cache[key]
 
 
 class _Solver:
@@ -385,12 +395,11 @@ class AnalyticPalmLM(_Solver):
         X, Y = _ur_frames(pb.kin, pb.side)
         Xi, Yi = np.linalg.inv(X), np.linalg.inv(Y)
         for fingers, T_w3_goal in hand_goals(pb, self.config.database_matches):
-            cands = []
-            for qa in ur_analytic_ik.ur5.inverse_kinematics(Xi @ T_w3_goal @ Yi):
-                qa = _wrap_into(qa, pb.lo[:6], pb.hi[:6], x_home[:6])
-                if qa is not None:
-                    cands.append(qa)
-            cands.sort(key=lambda qa: float(np.abs(qa - x_home[:6]).sum()))
+            sols = ur_analytic_ik.ur5.inverse_kinematics(Xi @ T_w3_goal @ Yi)
+            if len(sols) == 0:
+                continue
+            cands = _wrap_all(np.asarray(sols, float).reshape(-1, 6), pb.lo[:6], pb.hi[:6], x_home[:6])
+            cands = cands[np.argsort(np.abs(cands - x_home[:6]).sum(axis=1), kind="stable")]
             n = 0
             for qa in cands:
                 x = np.concatenate([qa, fingers])
@@ -471,16 +480,23 @@ def _pose(p: np.ndarray, R: np.ndarray) -> np.ndarray:
     return T
 
 
+_TURNS = 2 * np.pi * np.arange(-2, 3)
+
+
 def _wrap_into(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
     """q + 2 pi k per joint, inside [lo, hi] and nearest ``ref``; None if a joint cannot fit."""
-    out = np.empty_like(q)
-    for i in range(len(q)):
-        cands = [q[i] + 2 * np.pi * k for k in (-2, -1, 0, 1, 2)]
-        cands = [c for c in cands if lo[i] - 1e-9 <= c <= hi[i] + 1e-9]
-        if not cands:
-            return None
-        out[i] = min(cands, key=lambda c: abs(c - ref[i]))
-    return out
+    out = _wrap_all(np.asarray(q, float)[None], lo, hi, ref)
+    return None if out is None or len(out) == 0 else out[0]
+
+
+def _wrap_all(Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """:func:`_wrap_into` for each row of ``Q`` (n, d) at once; the rows that fit, in order."""
+    C = Q[:, :, None] + _TURNS  # (n, d, 5)
+    inside = (C >= lo[:, None] - 1e-9) & (C <= hi[:, None] + 1e-9)
+    cost = np.where(inside, np.abs(C - ref[:, None]), np.inf)
+    k = cost.argmin(axis=2)
+    fits = np.isfinite(np.take_along_axis(cost, k[..., None], axis=2)[..., 0]).all(axis=1)
+    return np.take_along_axis(C, k[..., None], axis=2)[..., 0][fits]
 
 
 _UR_FRAMES: dict = {}

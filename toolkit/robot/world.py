@@ -770,11 +770,26 @@ class World:
         hit = self._moving_pairs.get(moving)
         if hit is not None:
             return hit
-
-        keep = [n for n, (a, b) in enumerate(zip(self._pair_a_list, self._pair_b_list)) if moving.intersection(self._path_joints(a, b))]
-        out = self._moving_pairs[moving] = np.array(keep, dtype=int)
+        # a link's chain to the root holds the joints that carry it; the path between two links
+        # is the symmetric difference of their chains (the common part is above both)
+        X = self._chain_matrix()[:, sorted(moving)]
+        keep = np.flatnonzero((X[self._pair_a] ^ X[self._pair_b]).any(axis=1))
+        out = self._moving_pairs[moving] = keep.astype(int)
         out.flags.writeable = False
         return out
+
+    def _chain_matrix(self) -> np.ndarray:
+        """(links, joints) bool: joint j is on link i's chain to the base (link i's own included)."""
+        if getattr(self, "_chains", None) is None:
+            n = len(self._parent)
+            A = np.zeros((n, n), dtype=bool)
+            for i in range(n):
+                j = i
+                while j != -1:
+                    A[i, j] = True
+                    j = self._parent[j]
+            self._chains = A
+        return self._chains
 
     # ------------------------------------------------------------------------------ picture
     def render(self, width: int = 640, height: int = 480, eye=(0.0, 1.9, 1.5), target=(0.0, 0.35, 0.45),
