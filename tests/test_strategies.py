@@ -323,6 +323,27 @@ def test_sampler_triplets_satisfy_eqs_2_to_5(name, side, rugby, rugby_slices):
     assert sum(len(t) for t in out) > 0
 
 
+def test_length_checks_agree_with_the_point_formulas():
+    """The sampler's checks from looked-up side lengths (Heron's area) decide as the
+    cross-product area and the point distances do, on 20k random hand-sized triangles."""
+    from toolkit.contacts.sampling import length_checks
+
+    rng = np.random.default_rng(3)
+    pt, pa, pb = (rng.uniform(-0.08, 0.08, size=(20_000, 3)) for _ in range(3))
+    a, b, c = np.linalg.norm(pt - pa, axis=1), np.linalg.norm(pt - pb, axis=1), np.linalg.norm(pa - pb, axis=1)
+    ok, area, q = length_checks(a, b, c, CTX, 0.5)
+    cross = 0.5 * np.linalg.norm(np.cross(pa - pt, pb - pt), axis=1)
+    assert np.allclose(area, cross, rtol=1e-9, atol=1e-12)
+    h = CTX.hand
+    ref = (
+        (a >= h.d_min[0]) & (b >= h.d_min[1]) & (c >= h.d_min[2]) & (c <= h.d_max[2])
+        & (np.minimum(a, b) <= h.d_max[0]) & (np.maximum(a, b) <= h.d_max[1])
+        & (cross <= h.area_max_m2) & ((b + c - a) * (c + a - b) * (a + b - c) / (a * b * c) >= 0.5)
+    )
+    assert 100 < ok.sum() < len(ok) - 100
+    assert (ok == ref).mean() > 0.9999  # at most a boundary case or two from rounding
+
+
 @pytest.mark.parametrize("name", SAMPLER.names())
 def test_sampler_respects_small_nmax_and_strict_quality(name, rugby, rugby_slices):
     axis, o, r_dir, sets = rugby_slices

@@ -22,6 +22,7 @@ from .types import Cloud, SearchContext, SliceSet, Triplets, empty_triplets
 
 BITMAP_MAX = 20_000_000  # ID-space size up to which drawn IDs are kept in a bitmap
 MIN_BATCH, MAX_BATCH = 64, 16_384  # combinations drawn per numpy pass
+LENGTH_TABLE_MAX = 250_000  # most pair distances tabulated per slice (else computed per draw)
 
 
 def split_thumb_fingers(cloud: Cloud, indices: np.ndarray, r_dir: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
@@ -38,27 +39,28 @@ def triangle_checks(p_t: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, ctx: Sear
         [np.linalg.norm(p_t - p_a, axis=1), np.linalg.norm(p_t - p_b, axis=1), np.linalg.norm(p_a - p_b, axis=1)],
         axis=1,
     )
-    h = ctx.hand
-    dmax = h.d_max
-    # label_fingers makes the index the finger nearer the thumb, so thumb-index is the shorter
-    # of the two thumb distances and thumb-middle the longer: this test is exact for the labels.
-    ok_dist = (d >= h.d_min).all(axis=1) & (d[:, 2] <= dmax[2]) & (np.minimum(d[:, 0], d[:, 1]) <= dmax[0]) & (
-        np.maximum(d[:, 0], d[:, 1]) <= dmax[1]
-    )
-    area = 0.5 * np.linalg.norm(np.cross(p_a - p_t, p_b - p_t), axis=1)
-    a, b, c = d[:, 0], d[:, 1], d[:, 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = (b + c - a) * (c + a - b) * (a + b - c) / (a * b * c)
-    q = np.nan_to_num(q, nan=0.0)
-    ok = ok_dist & (area <= h.area_max_m2) & (q >= min_quality)
+    ok, area, q = length_checks(d[:, 0], d[:, 1], d[:, 2], ctx, min_quality)
     return ok, area, q, d
 
 
-def label_fingers(p_t: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, ia: np.ndarray, ib: np.ndarray):
-    """(index, middle) cloud indices: the index is the finger contact nearer the thumb
-    (on the Allegro, as on a human hand, the thumb sits beside the index)."""
-    swap = np.linalg.norm(p_t - p_b, axis=1) < np.linalg.norm(p_t - p_a, axis=1)
-    return np.where(swap, ib, ia), np.where(swap, ia, ib)
+def length_checks(a: np.ndarray, b: np.ndarray, c: np.ndarray, ctx: SearchContext, min_quality: float):
+    """Eqs. (2)-(5) from the side lengths of m triangles: ``a`` thumb-f, ``b`` thumb-f', ``c``
+    f-f' (each (m,)).  Returns (ok (m,), area (m,), Q (m,)).  The area is Heron's,
+    16 A^2 = (a+b+c)(b+c-a)(c+a-b)(a+b-c), which shares its last three factors with Q."""
+    h = ctx.hand
+    dmin, dmax = h.d_min, h.d_max
+    # the draw labels the finger nearer the thumb the index (on the Allegro, as on a human hand,
+    # the thumb sits beside it), so thumb-index is the shorter of the two thumb distances and
+    # thumb-middle the longer: this test is exact for the labels.
+    ok = (a >= dmin[0]) & (b >= dmin[1]) & (c >= dmin[2]) & (c <= dmax[2])
+    ok &= (np.minimum(a, b) <= dmax[0]) & (np.maximum(a, b) <= dmax[1])
+    prod = (b + c - a) * (c + a - b) * (a + b - c)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = prod / (a * b * c)
+    q = np.nan_to_num(q, nan=0.0)
+    area = 0.25 * np.sqrt(np.maximum((a + b + c) * prod, 0.0))
+    ok &= (area <= h.area_max_m2) & (q >= min_quality)
+    return ok, area, q
 
 
 class _TripletSampler:
@@ -98,6 +100,13 @@ class _TripletSampler:
         out_idx, out_q = [], []
         n_ok, drawn = 0, 0
         P = cloud.points
+        # the side lengths of every (thumb, finger) and (finger, finger) pair, once per slice,
+        # when that is cheaper than computing them for the draws
+        D_tf = D_ff = None
+        if nt_ * nf + nf * nf <= min(LENGTH_TABLE_MAX, 3 * max_draws):
+            Pt, Pf = P[st], P[sf]
+            D_tf = np.sqrt(((Pt[:, None, :] - Pf[None, :, :]) ** 2).sum(axis=2))
+            D_ff = np.sqrt(((Pf[:, None, :] - Pf[None, :, :]) ** 2).sum(axis=2))
         while n_ok < n_wanted and drawn < max_draws and n_seen < total:
             rate = (n_ok + 1) / (drawn + 1) if drawn else 1.0
             b = int(min(max(2 * (n_wanted - n_ok) / rate, MIN_BATCH), MAX_BATCH, max_draws - drawn))
@@ -122,13 +131,19 @@ class _TripletSampler:
             drawn += int(valid.sum())
             t, lo, hi = t[keep], lo[keep], hi[keep]
             it, ia, ib = st[t], sf[lo], sf[hi]
-            ok, _, q, _ = triangle_checks(P[it], P[ia], P[ib], ctx, self.config.min_quality)
+            if D_tf is None:
+                ok, _, q, d = triangle_checks(P[it], P[ia], P[ib], ctx, self.config.min_quality)
+                d_ta, d_tb = d[:, 0], d[:, 1]
+            else:  # the side lengths looked up
+                d_ta, d_tb = D_tf[t, lo], D_tf[t, hi]
+                ok, _, q = length_checks(d_ta, d_tb, D_ff[lo, hi], ctx, self.config.min_quality)
             if self.config.max_normal_dot < 1.0:  # the thumb must oppose both fingers
                 Nn = cloud.normals
                 ok &= (Nn[it] * Nn[ia]).sum(axis=1) <= self.config.max_normal_dot
                 ok &= (Nn[it] * Nn[ib]).sum(axis=1) <= self.config.max_normal_dot
             it, ia, ib, q = it[ok], ia[ok], ib[ok], q[ok]
-            ii, im = label_fingers(P[it], P[ia], P[ib], ia, ib)
+            swap = d_tb[ok] < d_ta[ok]  # the index is the finger nearer the thumb
+            ii, im = np.where(swap, ib, ia), np.where(swap, ia, ib)
             take = slice(0, max(n_wanted - n_ok, 0))
             it, ii, im, q = it[take], ii[take], im[take], q[take]
             out_idx.append(np.stack([it, ii, im], axis=1))
