@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -68,6 +69,28 @@ def test_paths():
     res = resolved_urdf()
     assert res == resolved_urdf()  # cached
     assert "package://" not in res.read_text()
+    meshes = [el.get("filename") for el in ET.parse(res).getroot().iter("mesh")]
+    assert all(Path(f).is_absolute() and Path(f).is_file() for f in meshes)  # urdf/meshes/... too
+    assert any(f.endswith("ur5_forearm_vhacd.obj") for f in meshes)
+
+
+def test_decomposed_forearm_clears_wrist_2_where_its_hull_did_not(model):
+    """The forearm's convex hull touched wrist 2 once wrist 1 turned 0.4 rad from home (2.4 mm
+    deep from there on, at every angle: an artefact of the hull); the decomposition keeps them
+    about 1 cm apart over wrist 1 turning -1..2 rad, as the meshes are."""
+    from toolkit.robot.world import World
+
+    j = model.joint_names.index("right_wrist_1_joint")
+    with World(model) as w:
+        a, b = w.link_index("right_forearm_link"), w.link_index("right_wrist_2_link")
+        gaps = []
+        for dq in np.linspace(-1.0, 2.0, 13):
+            q = model.home.copy()
+            q[j] += dq
+            w.set_q(q)
+            res = p.getClosestPoints(w.robot, w.robot, 0.1, linkIndexA=a, linkIndexB=b, physicsClientId=w.client)
+            gaps.append(min(r[8] for r in res))
+    assert min(gaps) > 0.005, gaps
 
 
 def test_committed_urdf_is_the_build_output():
@@ -76,7 +99,8 @@ def test_committed_urdf_is_the_build_output():
     spec.loader.exec_module(mod)
     import yaml
 
-    text, info = mod.build(mod.robots_dir(), yaml.safe_load((ROBOT_URDF.parent / "adars.yaml").read_text()))
+    robots = mod.robots_dir()
+    text, info = mod.build(robots, yaml.safe_load((ROBOT_URDF.parent / "adars.yaml").read_text()), mod.decomposed_meshes(robots))
     assert text == ROBOT_URDF.read_text(), "urdf/adars.urdf is stale: run python urdf/build_adars.py"
     assert len(info["pads"]) == 6
 
@@ -241,7 +265,12 @@ def test_home_within_limits_and_collision_free(model, world):
     box.apply_translation(default_description().object_position)
     world.load_object(box)
     try:
-        assert world.collisions(model.home, margin=0.05) == []
+        # 5 cm from the object region, the table and the other arm; an arm's own links need only
+        # be apart (its forearm and wrist 3 are 4.8 cm apart at home)
+        near = world.collisions(model.home, margin=0.05)
+        side = lambda name: name.split("_")[0]  # noqa: E731
+        assert [c for c in near if side(c.a) != side(c.b)] == [], near
+        assert world.collisions(model.home, margin=0.0) == []
     finally:
         world.remove_object()
         world.remove_support()

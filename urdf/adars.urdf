@@ -56,7 +56,7 @@
     </visual>
     <collision>
       <geometry>
-        <mesh filename="package://example-robot-data/robots/ur_description/meshes/ur5/collision/upperarm.stl" />
+        <mesh filename="meshes/ur5_upperarm_vhacd.obj" />
       </geometry>
     </collision>
     <inertial>
@@ -73,7 +73,7 @@
     </visual>
     <collision>
       <geometry>
-        <mesh filename="package://example-robot-data/robots/ur_description/meshes/ur5/collision/forearm.stl" />
+        <mesh filename="meshes/ur5_forearm_vhacd.obj" />
       </geometry>
     </collision>
     <inertial>
@@ -931,7 +931,7 @@
     </visual>
     <collision>
       <geometry>
-        <mesh filename="package://example-robot-data/robots/ur_description/meshes/ur5/collision/upperarm.stl" />
+        <mesh filename="meshes/ur5_upperarm_vhacd.obj" />
       </geometry>
     </collision>
     <inertial>
@@ -948,7 +948,7 @@
     </visual>
     <collision>
       <geometry>
-        <mesh filename="package://example-robot-data/robots/ur_description/meshes/ur5/collision/forearm.stl" />
+        <mesh filename="meshes/ur5_forearm_vhacd.obj" />
       </geometry>
     </collision>
     <inertial>

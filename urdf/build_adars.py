@@ -22,7 +22,12 @@ Layout (numbers from the authors' Kautham dual-arm demo, see shared/FACTS.md; nu
   the pad's outward normal there (see :func:`pad_contact`).
 
 Mesh paths stay ``package://example-robot-data/robots/...`` (portable); ``toolkit.robot.urdf``
-resolves them for the simulator.  The support has a small adapter cylinder (flange to palm) as
+resolves them for the simulator.  Exception: the collision meshes of the UR5 forearm and upper
+arm.  PyBullet collides a mesh as its convex hull, and these two are long and bent: their hulls
+are 1.55x and 1.46x the meshes' volume and make the forearm touch wrist 2 whenever wrist 1 turns
+0.4 rad from the home pose (the real links stay about 1 cm apart).  They are replaced by convex
+decompositions (PyBullet's V-HACD, 3 parts each, 1.16x the volume), written once to
+``urdf/meshes/`` (``--meshes`` writes them again) and named by a path relative to the URDF.  The support has a small adapter cylinder (flange to palm) as
 visual and collision geometry: the vendor files have none and the Kautham values only give frames.
 """
 
@@ -60,6 +65,11 @@ USED_FINGERS = {
     "middle": ("joint_7.0", "link_7.0_tip"),
 }
 UR5_FLANGE_Y = 0.0823  # wrist_3_link -> tool flange (ur5_robot.urdf tool0 offset)
+MESH_DIR = HERE / "meshes"
+#: UR5 collision meshes replaced by convex decompositions: vendor file stem -> our OBJ (in MESH_DIR)
+DECOMPOSED = {"forearm": "ur5_forearm_vhacd.obj", "upperarm": "ur5_upperarm_vhacd.obj"}
+#: V-HACD settings (PyBullet's implementation; deterministic for a given input)
+VHACD = {"resolution": 200_000, "concavity": 0.0025, "maxNumVerticesPerCH": 64}
 ADAPTER_RADIUS = 0.0375  # the UR5 wrist is 75 mm across
 
 
@@ -94,6 +104,41 @@ def resolve_package(url: str, robots: Path) -> Path:
     if not url.startswith(PACKAGE_PREFIX + "robots/"):
         raise ValueError(f"unexpected mesh path {url}")
     return robots / url[len(PACKAGE_PREFIX + "robots/") :]
+
+
+def decompose(stl: Path, out: Path) -> None:
+    """Write the V-HACD convex decomposition of ``stl`` to ``out`` (an OBJ, one object per
+    convex part, which PyBullet loads as a compound of hulls)."""
+    import tempfile
+
+    import pybullet as pb
+    import trimesh
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "in.obj"
+        trimesh.load(stl, force="mesh").export(src)
+        client = pb.connect(pb.DIRECT)
+        try:
+            pb.vhacd(str(src), str(out), str(Path(tmp) / "vhacd.log"), physicsClientId=client, **VHACD)
+        finally:
+            pb.disconnect(client)
+    if not out.is_file() or out.stat().st_size == 0:
+        raise RuntimeError(f"V-HACD wrote nothing for {stl}")
+
+
+def decomposed_meshes(robots: Path, rewrite: bool = False) -> dict[str, str]:
+    """Vendor collision-mesh URL -> the path (relative to the URDF) of its decomposition,
+    written when missing or when ``rewrite``."""
+    out = {}
+    for stem, name in DECOMPOSED.items():
+        url = f"{PACKAGE_PREFIX}robots/ur_description/meshes/ur5/collision/{stem}.stl"
+        dest = MESH_DIR / name
+        if rewrite or not dest.is_file():
+            decompose(resolve_package(url, robots), dest)
+            print(f"wrote {dest}", file=sys.stderr)
+        out[url] = dest.relative_to(HERE).as_posix()
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -243,8 +288,10 @@ def arm_poses(desc: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def build(robots: Path, desc: dict) -> tuple[str, dict]:
-    """(URDF text, info) for the layout in ``desc`` (the parsed adars.yaml)."""
+def build(robots: Path, desc: dict, collision_meshes: dict[str, str] | None = None) -> tuple[str, dict]:
+    """(URDF text, info) for the layout in ``desc`` (the parsed adars.yaml); ``collision_meshes``
+    maps vendor collision-mesh URLs to the files that replace them (:func:`decomposed_meshes`)."""
+    collision_meshes = collision_meshes or {}
     ur = ET.parse(robots / "ur_description/urdf/ur5_robot.urdf").getroot()
     robot = ET.Element("robot", {"name": "adars"})
     robot.append(ET.Comment(
@@ -262,6 +309,9 @@ def build(robots: Path, desc: dict) -> tuple[str, dict]:
         # --- arm: vendor links/joints minus its own 'world' and world_joint; transmissions dropped
         links, joints = prefixed(ur, p, drop_links=("world",), drop_joints=("world_joint",))
         inline_materials(links, vendor_colours(ur), "")
+        for link in links:
+            for mesh in link.iterfind("collision/geometry/mesh"):
+                mesh.set("filename", collision_meshes.get(mesh.get("filename"), mesh.get("filename")))
         for j in joints:
             if j.get("name") == p + "shoulder_pan_joint":
                 xyz, rpy = origin_of(j.find("origin"))
@@ -350,9 +400,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--check", action="store_true", help="only compare with the committed file")
     ap.add_argument("--out", type=Path, default=OUT_FILE)
+    ap.add_argument("--meshes", action="store_true", help="write the decomposed collision meshes again")
     args = ap.parse_args(argv)
     desc = yaml.safe_load(YAML_FILE.read_text())
-    text, info = build(robots_dir(), desc)
+    robots = robots_dir()
+    if args.check:
+        missing = [n for n in DECOMPOSED.values() if not (MESH_DIR / n).is_file()]
+        if missing:
+            print(f"{MESH_DIR}: missing {', '.join(missing)} (run urdf/build_adars.py)", file=sys.stderr)
+            return 1
+    text, info = build(robots, desc, decomposed_meshes(robots, rewrite=args.meshes and not args.check))
     for (side, finger), pad in info["pads"].items():
         print(f"{side:5s} {finger:6s} pad centre {np.round(pad['centre'], 5)} r {pad['radius']:.5f} "
               f"contact {np.round(pad['point'], 5)} normal {np.round(pad['normal'], 3)}", file=sys.stderr)

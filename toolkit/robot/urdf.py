@@ -16,6 +16,7 @@ import hashlib
 import importlib.util
 import os
 import site
+import re
 import sysconfig
 import tempfile
 import xml.etree.ElementTree as ET
@@ -85,6 +86,9 @@ def _resolved(path: Path, mtime_ns: int, size: int) -> Path:
     erd = example_robot_data_dir()
     prefix = erd.as_posix().rstrip("/") + "/"
     out = text.replace(PACKAGE_PREFIX, prefix)
+    # meshes named relative to the URDF (urdf/meshes/...): absolute, as the copy lives elsewhere
+    base = path.parent.as_posix().rstrip("/") + "/"
+    out = re.sub(r'filename="(?![A-Za-z][A-Za-z0-9+.-]*://)(?!/)([^"]+)"', lambda m: f'filename="{base}{m.group(1)}"', out)
     # every mesh must exist: a broken install or a typo fails here, naming the path
     for el in ET.fromstring(out).iter("mesh"):
         fn = el.get("filename", "")
@@ -103,7 +107,8 @@ def _resolved(path: Path, mtime_ns: int, size: int) -> Path:
 
 def resolved_urdf(path: Path | str = ROBOT_URDF) -> Path:
     """A cached copy of ``path`` with ``package://example-robot-data/`` replaced by the installed
-    folder (absolute paths), loadable by PyBullet, yourdfpy and pinocchio from any install.
+    folder and mesh paths relative to ``path`` made absolute, loadable by PyBullet, yourdfpy
+    and pinocchio from any install.
 
     Cached in the user cache dir (else the temp dir), keyed by the file's content hash and the
     example-robot-data location.  Raises :class:`InputError` naming the path when the URDF is
