@@ -113,6 +113,29 @@ def test_straight_line_is_checked_once_at_the_recheck_spacing():
     assert set(seen) == {q.tobytes() for q in dense}
 
 
+def test_via_point_around_the_wall_is_tried_before_searching():
+    """The wall blocks the straight line; start -> via -> goal goes over it (q1 = 3): every
+    OMPL planner returns those two lines, checked once at the re-check spacing, without a
+    search; a via point inside the wall is skipped and the next one used."""
+    over, blocked = vec(0.0, 3.0), vec(0.0, 0.0)
+    for name in OMPL_PLANNERS:
+        problem = wall_problem(seed=4, via=(blocked, over))
+        r = PLANNER.build({"name": name}).plan(problem)
+        assert r.success, (name, r.reason)
+        assert r.extras.get("via") == 1 and "ompl_status" not in r.extras
+        assert np.array_equal(r.waypoints, np.stack([START, over, GOAL]))
+        assert_valid_path(r, problem)
+    off = PLANNER.build({"name": "rrt_connect", "straight_line_first": False}).plan(wall_problem(seed=4, via=(over,)))
+    assert off.success and "via" not in off.extras  # the planner searched
+
+
+def test_via_points_are_validated():
+    with pytest.raises(InputError, match=r"via\[0\]"):
+        PlanProblem(START, GOAL, LO, HI, wall_free, via=(np.zeros(N + 1),))
+    with pytest.raises(InputError, match="limits"):
+        PlanProblem(START, GOAL, LO, HI, wall_free, via=(HI + 1.0,))
+
+
 def test_interpolate_fails_through_the_wall_naming_the_fraction():
     r = PLANNER.build("interpolate").plan(wall_problem())
     assert not r.success

@@ -50,7 +50,9 @@ class PlanProblem:
     between two of them (max-norm, not L2, so the density does not depend on the number
     of joints).  ``displacement(q, q')``, if given, is the largest Cartesian distance (m)
     any robot link moves between two configurations; every result is then re-checked at
-    1 cm of link motion.  ``seed`` makes the planners reproducible."""
+    1 cm of link motion.  ``seed`` makes the planners reproducible.  ``via``: configurations
+    a path may well pass through (hints, each within the bounds): planners that try the
+    straight line first then try ``start -> via -> goal`` for each, in order, before searching."""
 
     start: np.ndarray
     goal: np.ndarray
@@ -60,6 +62,7 @@ class PlanProblem:
     seed: int = 0
     resolution_rad: float = 0.02
     displacement: Callable[[np.ndarray, np.ndarray], float] | None = None
+    via: tuple[np.ndarray, ...] = ()
 
     def __post_init__(self):
         for name in ("start", "goal", "lower", "upper"):
@@ -87,6 +90,15 @@ class PlanProblem:
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise InputError(f"PlanProblem.seed: expected an integer >= 0, got {self.seed!r}")
         self.seed = int(self.seed)
+        via = []
+        for k, v in enumerate(self.via):
+            v = np.array(v, dtype=float)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise InputError(f"PlanProblem.via[{k}]: expected {n} finite values, got {v.tolist()}")
+            if np.any((v < self.lower) | (v > self.upper)):
+                raise InputError(f"PlanProblem.via[{k}]: outside the joint limits")
+            via.append(v)
+        self.via = tuple(via)
         self.resolution_rad = float(self.resolution_rad)
 
     @property

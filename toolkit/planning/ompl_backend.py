@@ -172,19 +172,15 @@ def run(
     ``make_planner(og, si)`` builds the configured planner; ``termination(ctx, planner,
     deadline)`` its termination condition (default: the time left until ``deadline``).
     ``straight_line_first``: check the straight start -> goal segment first (as OMPL's
-    ``ProblemDefinition.isStraightLinePathValid`` does) and return it when it is valid;
-    in bisection order a blocked line costs a few checks.  ``shortcut_attempts``: 0 for
+    ``ProblemDefinition.isStraightLinePathValid`` does), then the problem's via points
+    (:func:`straight_lines`), and return the first valid one.  ``shortcut_attempts``: 0 for
     no simplification, else see :func:`simplify`; it runs until ``deadline``, or for
     ``SIMPLIFY_MIN_SHARE * time_limit_s`` after the search if that is later."""
     within = f"{time_limit_s:g} s"
     if straight_line_first:
-        line = np.stack([problem.start, problem.goal])
-        if problem.displacement is None:
-            if segment_is_valid(problem.start, problem.goal, problem.resolution_rad, check):
-                return SearchOutcome(True, line, "ok", {"straight_line": True})
-        # with a displacement the line is checked at the re-check's spacing: once, not twice
-        elif segment_is_valid_fine(problem.start, problem.goal, check, problem.displacement, RECHECK_STEP_M):
-            return SearchOutcome(True, line, "ok", {"straight_line": True}, rechecked=True)
+        found = straight_lines(problem, check)
+        if found is not None:
+            return found
     with _lock:
         ob, og, ou = ompl()
         ou.RNG.setSeed(ompl_seed(problem.seed))
@@ -217,6 +213,29 @@ def run(
             until = max(deadline, time.perf_counter() + SIMPLIFY_MIN_SHARE * time_limit_s)
             extras["simplify_rounds"] = simplify(ctx, path, until, shortcut_attempts)
         return SearchOutcome(True, ctx.waypoints(path), "ok", extras)
+
+
+def straight_lines(problem: PlanProblem, check: CountingCheck) -> SearchOutcome | None:
+    """The straight line start -> goal, then ``start -> v -> goal`` for each via point ``v`` of
+    the problem: the first that is valid, or None.  With a displacement function the segments
+    are checked at the re-check's spacing (once, not twice: the result is marked re-checked),
+    else at the problem's joint resolution; both in bisection order, so a blocked segment
+    costs a few checks."""
+
+    def valid(a: np.ndarray, b: np.ndarray) -> bool:
+        if problem.displacement is None:
+            return segment_is_valid(a, b, problem.resolution_rad, check)
+        return segment_is_valid_fine(a, b, check, problem.displacement, RECHECK_STEP_M)
+
+    fine = problem.displacement is not None
+    if valid(problem.start, problem.goal):
+        return SearchOutcome(True, np.stack([problem.start, problem.goal]), "ok", {"straight_line": True}, rechecked=fine)
+    for k, v in enumerate(problem.via):
+        if check(v) and valid(problem.start, v) and valid(v, problem.goal):
+            return SearchOutcome(
+                True, np.stack([problem.start, v, problem.goal]), "ok", {"straight_line": True, "via": k}, rechecked=fine
+            )
+    return None
 
 
 def first_solution_termination(improve_iterations: int) -> Termination:

@@ -18,7 +18,8 @@ keeps the result reproducible for a seed.  Every OMPL planner's path is then sho
 
 OMPL's RRT* is not registered: unidirectional, it found no path within 5 s on the toy
 18- and 36-joint wall problems that RRTConnect solves in ~20 ms.  The OMPL planners
-first try the straight start -> goal line (``straight_line_first``).
+first try the straight start -> goal line, then the lines through the problem's via points
+(``straight_line_first``).
 """
 
 from __future__ import annotations
@@ -67,7 +68,10 @@ class Interpolate(Planner):
 class OmplConfig(PlannerConfig):
     """Parameters every OMPL planner has."""
 
-    straight_line_first: bool = Field(True, description="return the straight start-goal line when it is valid")
+    straight_line_first: bool = Field(
+        True, description="return the straight start-goal line, or the first valid pair of lines through one of the "
+        "problem's via points, before searching",
+    )
     shortcut_attempts: int = Field(20, ge=1, description="shortcuts tried per simplification round")
     recheck_retries: int = Field(
         2, ge=0, description="after a failed 1 cm re-check, search again (new seed, half the resolution) this often"

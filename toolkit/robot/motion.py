@@ -6,7 +6,10 @@ The path of a grasp has four parts (both arms move at once):
    finger turned back from its contact by up to ``open_rad``; the ring finger stays tucked);
 2. the two arms, fingers held open, from home to the pre-grasp pose: each palm
    ``retreat_m`` back from its contacts.  This is the planner's problem, in the 12 arm
-   joints, with every link kept clear of the object, the table and each other;
+   joints, with every link kept clear of the object, the table and each other.  Its via
+   points are the pre-grasp with both palms raised by ``via_lift_m``: planners that try
+   straight lines first try home -> raised -> pre-grasp too (the hands come down onto the
+   object instead of sweeping the fingers along the table);
 3. the final approach, a straight joint-space line to the grasp pose, fingers open;
 4. the fingers close onto the contacts.
 
@@ -36,6 +39,9 @@ class MotionConfig(BaseModel):
     retreat_m: float = Field(0.05, ge=0.0, le=0.3, description="pre-grasp palm distance back from the grasp")
     open_rad: float = Field(0.35, ge=0.0, le=1.0, description="fingers turned back from the surface for the approach")
     recheck_step_m: float = Field(0.01, gt=0, description="largest link motion between two checks of the path")
+    via_lift_m: tuple[float, ...] = Field(
+        (0.2, 0.1), description="via points of the transit: the pre-grasp with both palms raised this much (m), in order"
+    )
 
 
 @dataclass
@@ -97,6 +103,21 @@ class GraspMotion:
         return float(np.linalg.norm(self._points(qa) - self._points(qb), axis=1).max())
 
     # ------------------------------------------------------------------ poses
+    def raised(self, q_pre: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Arm joints of ``q_pre`` with both palms raised by each of ``via_lift_m`` (orientation
+        kept, damped least squares), those within the joint limits."""
+        from types import SimpleNamespace
+
+        from .execution import palm_lift_waypoints
+
+        robot = SimpleNamespace(kin=self.kin, to_kin=self.order.to_kin, to_model=self.order.to_model)
+        out = []
+        for dz in self.config.via_lift_m:
+            x = palm_lift_waypoints(robot, q_pre, dz, step_m=0.02)[-1][self.arm_idx]
+            if np.all((x >= lo) & (x <= hi)):
+                out.append(x)
+        return tuple(out)
+
     # ------------------------------------------------------------------ the path
     def plan(self, q_grasp: np.ndarray, seed: int = 0) -> MotionOutcome:
         from ..planning.base import PlanProblem
@@ -153,7 +174,7 @@ class GraspMotion:
 
         problem = PlanProblem(
             start=q_home_open[self.arm_idx], goal=q_pre[self.arm_idx], lower=lo, upper=hi,
-            is_valid=valid_arms, seed=int(seed), displacement=disp_arms,
+            is_valid=valid_arms, seed=int(seed), displacement=disp_arms, via=self.raised(q_pre, lo, hi),
         )
         res = self.planner.plan(problem)
         transit = np.repeat(q_home_open[None], len(res.waypoints), axis=0)
