@@ -94,3 +94,37 @@ def test_kabsch_recovers_a_rigid_motion():
     t = np.array([0.3, -0.2, 0.5])
     R2, t2 = kabsch(a, a @ R.T + t)
     assert np.allclose(R2, R) and np.allclose(t2, t)
+
+
+def test_kabsch_batch_matches_kabsch_and_stays_proper():
+    """The batched fit equals the single one on every set, mirrored sets included (where the
+    best orthogonal map is a reflection, both return the best proper rotation)."""
+    from toolkit.robot.ik import kabsch_batch
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(20, 6, 3))
+    b = rng.normal(size=(6, 3))
+    A[::2] *= np.array([1.0, 1.0, -1.0])  # mirror half of them
+    R, t = kabsch_batch(A, b)
+    for k in range(len(A)):
+        R1, t1 = kabsch(A[k], b)
+        assert np.allclose(R[k], R1, atol=1e-12) and np.allclose(t[k], t1, atol=1e-12)
+        assert np.isclose(np.linalg.det(R[k]), 1.0)
+
+
+def test_residual_jacobian_matches_finite_differences(setup):
+    """SideProblem.residual's analytic Jacobian (positions and pad-normal rows) against central
+    differences of its own residual, at a random configuration of each side."""
+    kin, home, _, targets = setup
+    rng = np.random.default_rng(5)
+    for tg in targets[:2]:
+        pb = SideProblem(kin, tg, home.copy(), 0.05)
+        x = np.clip(home[pb.dofs] + rng.normal(scale=0.2, size=len(pb.dofs)), pb.lo, pb.hi)
+        r, J = pb.residual(x)
+        h = 1e-6
+        num = np.empty_like(J)
+        for j in range(len(x)):
+            e = np.zeros(len(x))
+            e[j] = h
+            num[:, j] = (pb.residual(x + e, jac=False)[0][:18] - pb.residual(x - e, jac=False)[0][:18]) / (2 * h)
+        assert np.abs(J[:18] - num).max() < 1e-6

@@ -91,8 +91,11 @@ class SideProblem:
         for k, fid in enumerate(self.fids):
             Jf = kin.frame_jacobian(fid)[:, self.dofs]
             J[3 * k : 3 * k + 3] = Jf[:3]
-            # d/dt (z - d) = w x z = -[z]x w
-            J[9 + 3 * k : 12 + 3 * k] = -self.w_ori * (_skew(Z[k]) @ Jf[3:])
+            # d/dt (z - d) = w x z = -[z]x w, the rows of [z]x Jw written out
+            (x, y, z), W = Z[k] * -self.w_ori, Jf[3:]
+            J[9 + 3 * k] = y * W[2] - z * W[1]
+            J[10 + 3 * k] = z * W[0] - x * W[2]
+            J[11 + 3 * k] = x * W[1] - y * W[0]
         if Jc is not None and len(Jc):
             J = np.vstack([J, Jc])
         return r, J
@@ -120,10 +123,6 @@ class SideProblem:
     def ok(self, x: np.ndarray, cfg: IKConfig) -> bool:
         pe, ang = self.errors(x)
         return bool(pe.max() <= cfg.tolerance_m and ang.max() <= cfg.max_pad_angle_deg)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 @dataclass
@@ -445,13 +444,12 @@ def hand_goals(pb: SideProblem, k: int) -> Iterator[tuple[np.ndarray, np.ndarray
 def kabsch_batch(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`kabsch` for m point sets ``A`` (m, k, 3) onto the same ``b`` (k, 3)."""
     ca, cb = A.mean(axis=1), b.mean(axis=0)
-    H = np.einsum("mki,kj->mij", A - ca[:, None], b - cb)
+    H = np.matmul((A - ca[:, None]).transpose(0, 2, 1), b - cb)  # (m, 3, 3)
     U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("mji,mkj->mik", Vt, U)))  # det(V U^T)
-    D = np.tile(np.eye(3), (len(A), 1, 1))
-    D[:, 2, 2] = d
-    R = np.einsum("mji,mjk,mlk->mil", Vt, D, U)  # V D U^T
-    return R, cb - np.einsum("mij,mj->mi", R, ca)
+    V, Ut = Vt.transpose(0, 2, 1), U.transpose(0, 2, 1)
+    V[:, :, 2] *= np.sign(np.linalg.det(np.matmul(V, Ut)))[:, None]  # a proper rotation: V D U^T
+    R = np.matmul(V, Ut)
+    return R, cb - np.matmul(R, ca[:, :, None])[..., 0]
 
 
 PENETRATION_WEIGHT = 10.0  # m^2 of fit residual per m^2 of palm penetration when ranking palm goals
