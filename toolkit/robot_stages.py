@@ -79,8 +79,6 @@ class RobotStages:
 
     def __init__(self, obj, pipeline, description: RobotDescription, stages: tuple[str, ...], seed: int = 0,
                  record: bool = False):
-        from .robot.world import World
-
         self.stages = stages
         self.ik = pipeline.build("ik")
         self.planner = pipeline.build("planner") if "plan" in stages else None

@@ -62,14 +62,14 @@ def candidate_grasps(
     For the Ferrari-Canny metric with torques about the object, the support function
     of every triplet's cone wrenches is computed once, so the upper bound of Q1 for all
     pairs of a level pair is one vectorised max/min; only pairs whose bound reaches the
-    threshold get the exact gate, then the Q1 of circumscribed 4-edge cones (24 wrenches, an
-    upper bound at a fifth of the hull's cost), then a hull.  A hull below the threshold (either
-    kind) lends the screen the
-    normals of its facets nearer the origin than the threshold: along such a normal the pair's
-    Q1 is at most its wrenches' support, so a later pair that reaches no farther along one of
-    them is rejected without a hull (an object whose grasps share a weak direction, like the
-    pan's, needs a few hulls instead of a hundred; the grasps found are the same).  Other
-    metrics are evaluated pair by pair.
+    threshold get the exact gate, then (once a hull has been below the threshold) the Q1 of
+    circumscribed 4-edge cones (24 wrenches, an upper bound at a fifth of the hull's cost), then
+    a hull.  A hull below the threshold (either kind) lends the screen the normals of its facets
+    nearer the origin than the threshold: along such a normal the pair's Q1 is at most its
+    wrenches' support, so a later pair that reaches no farther along one of them is rejected
+    without a hull (an object whose grasps share a weak direction, like the pan's, needs a few
+    hulls instead of a hundred; the grasps found are the same).  Other metrics are evaluated
+    pair by pair.
 
     ``exclude(triplets)``, when given, is asked before each block for a bool mask of the
     triplets that can no longer be part of a grasp (their hand's IK failed): their pairs
@@ -151,7 +151,8 @@ def candidate_grasps(
                         continue
                     if bound_cones and n_learned:  # (an object whose first hull passes never pays for it)
                         counts.bound_hulls += 1
-                        bound, near, dist = hull_nearest_facets(bound_wrenches(np.concatenate([tr.idx[a], tl.idx[b]])), LEARN_PER_HULL)
+                        C = bound_wrenches(np.concatenate([tr.idx[a], tl.idx[b]]))
+                        bound, near, dist = hull_nearest_facets(C, LEARN_PER_HULL)
                         if bound < thr:
                             learn(near[dist < thr])
                             continue

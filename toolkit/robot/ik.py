@@ -421,7 +421,6 @@ def hand_goals(pb: SideProblem, k: int) -> Iterator[tuple[np.ndarray, np.ndarray
 
     db = hand_database(pb.kin.urdf, pb.side)
     _, ix = db.nearest(pb.targets.points, pb.inward, k) if k > 0 else (None, [])
-    shapes = [(db.fingers[j], db.points[j], db.pads[j]) for j in ix]
     palm_to_w3 = _palm_to_wrist3(pb.kin, pb.side)
     b = np.vstack([pb.targets.points, pb.targets.points + PAD_LEVER_M * pb.inward])
     pre = _preshapes(pb.kin, pb.side)
