@@ -299,3 +299,28 @@ def test_moving_pairs_decide_the_held_joints_once(world):
     d_now = [p.getClosestPoints(world.robot, world.robot, 1.0, linkIndexA=world.link_index(a), linkIndexB=world.link_index(b), physicsClientId=world.client) for a, b in (world.self_pairs[i] for i in sorted(held)[:10])]
     for r0, r1 in zip(d_ref, d_now):
         assert (min(c[8] for c in r0) if r0 else 1.0) == pytest.approx(min(c[8] for c in r1) if r1 else 1.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.02])
+def test_self_collision_prefilter_keeps_every_offending_pair(world, margin):
+    """self_collisions queries PyBullet only for pairs whose bounding spheres are near; on 300
+    configurations (a third of them self-colliding) it reports exactly the pairs a query of
+    every pair finds."""
+    m = world.model
+    rng = np.random.default_rng(4)
+    thr = np.where(world._pair_in_hand, 0.0, margin)
+    n_hit = 0
+    for i in range(300):
+        q = np.clip(m.home + rng.normal(0.0, 0.4 if i % 2 else 1.0, m.n), m.lower, m.upper)
+        world.set_q(q)
+        got = {(c.a, c.b) for c in world.self_collisions(margin)}
+        want = set()
+        for n, (a, b) in enumerate(world.self_pairs):
+            t = float(thr[n])
+            res = p.getClosestPoints(world.robot, world.robot, max(t, 0.0), linkIndexA=world.link_index(a),
+                                     linkIndexB=world.link_index(b), physicsClientId=world.client)
+            if res and min(r[8] for r in res) < t - 1e-6:
+                want.add((a, b))
+        assert got == want, (i, got ^ want)
+        n_hit += bool(want)
+    assert 30 < n_hit < 270, n_hit
