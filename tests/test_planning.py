@@ -339,13 +339,18 @@ def test_densify_respects_the_step_for_a_linear_displacement():
         assert len(d) == need + 1
 
 
-def test_densify_bisects_where_the_displacement_is_not_uniform():
+def test_densify_steps_in_proportion_where_the_displacement_is_not_uniform():
+    """A link whose speed varies along the segment (and whose chord end to end says little):
+    every step is within the bound, and the steps are close to it (few more checks than the
+    bound needs: halving the uniform pieces gave steps of about half of it)."""
     def lever(a, b):  # a link whose speed grows with q0: |sin| differences plus a floor
         return float(np.max(np.abs(np.sin(3 * b[:1]) - np.sin(3 * a[:1])))) + 0.01 * float(np.max(np.abs(b - a)))
 
     w = np.stack([vec(-1.0), vec(1.0)])
     d = densify(w, lever, 0.01)
-    assert max(lever(a, b) for a, b in zip(d[:-1], d[1:])) <= 0.01
+    steps = [lever(a, b) for a, b in zip(d[:-1], d[1:])]
+    assert max(steps) <= 0.01
+    assert np.median(steps) > 0.009
     assert np.array_equal(d[-1], w[-1])
 
 

@@ -29,6 +29,8 @@ Validity = Callable[[np.ndarray], bool]
 MIN_JOINT_STEP_RAD = 1e-7
 #: relative slack on max_step_m, so that rounding does not split uniform pieces again
 STEP_RTOL = 1e-9
+#: where uniform pieces are too long, each step aims at this fraction of max_step_m
+PROPORTIONAL_TARGET = 0.95
 
 
 def path_length(waypoints: np.ndarray) -> float:
@@ -154,25 +156,34 @@ def _densify(waypoints: np.ndarray, displacement: Displacement, max_step_m: floa
         m = max(1, int(math.ceil(d / limit)))
         fr = segment_fractions(m)
         f0, q0 = 0.0, a
+        rate = None  # metres per unit fraction, once a uniform piece was too long
         for f1, q1 in zip(fr, lerp(a, b, fr)):
-            # every uniform piece is measured; one that still moves a link too far is
-            # bisected (stack of targets, the next one last) until no piece does
-            todo = [(f1, q1)]
-            while todo:
-                f, q = todo[-1]
-                if disp(q0, q) <= limit:
-                    states.append(q)
-                    where.append(i + f)
-                    f0, q0 = f, q
-                    todo.pop()
-                elif (f - f0) * span < MIN_JOINT_STEP_RAD:
-                    raise ValueError(
-                        f"segment {i}: the displacement stays above {max_step_m} m for joint steps "
-                        f"below {MIN_JOINT_STEP_RAD} rad; it is not a displacement of the configurations"
-                    )
-                else:
-                    fm = 0.5 * (f0 + f)
-                    todo.append((fm, lerp(a, b, np.array([fm]))[0]))
+            # the uniform pieces (enough where the displacement grows linearly along the
+            # segment) while each moves no link too far
+            d1 = disp(q0, q1)
+            if d1 > limit:
+                rate = d1 / (f1 - f0)
+                break
+            states.append(q1)
+            where.append(i + f1)
+            f0, q0 = f1, q1
+        while rate is not None and f0 < 1.0:
+            # then steps sized by the displacement rate of the last piece measured (a link on
+            # an arc moves farther than the chord of the whole segment said), each measured:
+            # one too long is shortened in proportion until it is not
+            f = min(1.0, f0 + PROPORTIONAL_TARGET * limit / rate)
+            q = b if f == 1.0 else lerp(a, b, np.array([f]))[0]
+            dq = disp(q0, q)
+            rate = max(dq / (f - f0), 1e-12)
+            if dq <= limit:
+                states.append(q)
+                where.append(i + f)
+                f0, q0 = f, q
+            elif (f - f0) * span < MIN_JOINT_STEP_RAD:
+                raise ValueError(
+                    f"segment {i}: the displacement stays above {max_step_m} m for joint steps "
+                    f"below {MIN_JOINT_STEP_RAD} rad; it is not a displacement of the configurations"
+                )
     return np.array(states), np.array(where)
 
 
@@ -182,8 +193,12 @@ def densify(waypoints: np.ndarray, displacement: Displacement, max_step_m: float
     relative slack of 1e-9 for rounding).
 
     Each segment is first cut uniformly into ``ceil(displacement(a, b) / max_step_m)``
-    pieces; every piece is then measured and bisected while it still moves a link too
-    far (the displacement along a joint-space line is not uniform).  The waypoints are
+    pieces, each measured.  From the first piece that moves a link too far on (the
+    displacement along a joint-space line is not uniform: a link on an arc moves farther
+    than the chord says) the steps are sized by the displacement rate of the last piece
+    measured, aiming at PROPORTIONAL_TARGET of the step, each measured and shortened in
+    proportion while too long: about 0.95 of the step each, where halving the uniform
+    pieces gave 0.57 on the catalog's transit lines (40% fewer checks).  The waypoints are
     kept, exactly; the result starts at the first and ends at the last.  Raises
     ``ValueError`` when the displacement function returns a negative or non-finite value,
     or does not shrink with the joint motion."""
