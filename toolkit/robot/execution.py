@@ -59,6 +59,7 @@ damping and inertia changes, which matter only when stepping).  A second call st
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -285,6 +286,9 @@ def path_durations(model: RobotModel, path: np.ndarray, arm_speed: float, finger
 
 
 # ------------------------------------------------------------------------------------ kinematics
+_ROBOTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # World -> _Robot
+
+
 @dataclass
 class _Robot(JointOrder):
     """Index maps between the World's PyBullet body, the RobotModel order and Pinocchio's."""
@@ -302,6 +306,14 @@ class _Robot(JointOrder):
 
     @classmethod
     def create(cls, world) -> _Robot:
+        """The maps of ``world``'s robot (built once per world: ~3 ms of PyBullet queries)."""
+        hit = _ROBOTS.get(world)
+        if hit is None:
+            hit = _ROBOTS[world] = cls._build(world)
+        return hit
+
+    @classmethod
+    def _build(cls, world) -> _Robot:
         model = world.model
         k = {"physicsClientId": world.client}
         by_name = {}
@@ -1023,6 +1035,9 @@ def _opened(robot: _Robot, q_grasp: np.ndarray, rad: float) -> np.ndarray:
     return np.clip(opened, model.lower, model.upper)
 
 
+RETREAT_TOL = 1e-9  # m / rad: the pre-grasp palm pose error at which _retreated stops
+
+
 def _retreated(world, robot: _Robot, q_grasp: np.ndarray, opened: np.ndarray, direction: str, dist: float) -> np.ndarray:
     """``opened`` with the arms moved so that each palm is ``dist`` away from its grasp pose
     along ``direction`` (orientation kept; damped least squares, Pinocchio)."""
@@ -1039,11 +1054,15 @@ def _retreated(world, robot: _Robot, q_grasp: np.ndarray, opened: np.ndarray, di
         goals[s] = (palm + dist * d / np.linalg.norm(d), R)
     for _ in range(60):
         kin.update(x, jacobians=True)
+        worst = 0.0
         for s in SIDES:
             fid = kin.palm_frames[s]
             dofs = kin.arm_dofs[s]
             e = _pose_error(kin.frame_pose(fid), goals[s])
+            worst = max(worst, float(np.abs(e).max()))
             x[dofs] = np.clip(x[dofs] - damped_step(kin.frame_jacobian(fid)[:, dofs], e, 1e-2), kin.lower[dofs], kin.upper[dofs])
+        if worst < RETREAT_TOL:
+            break  # converged: the remaining iterations would move the joints by less than that
     return robot.to_model(x)
 
 
