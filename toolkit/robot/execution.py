@@ -59,7 +59,6 @@ damping and inertia changes, which matter only when stepping).  A second call st
 from __future__ import annotations
 
 import time
-import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -286,9 +285,6 @@ def path_durations(model: RobotModel, path: np.ndarray, arm_speed: float, finger
 
 
 # ------------------------------------------------------------------------------------ kinematics
-_ROBOTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # World -> _Robot
-
-
 @dataclass
 class _Robot(JointOrder):
     """Index maps between the World's PyBullet body, the RobotModel order and Pinocchio's."""
@@ -306,14 +302,6 @@ class _Robot(JointOrder):
 
     @classmethod
     def create(cls, world) -> _Robot:
-        """The maps of ``world``'s robot (built once per world: ~3 ms of PyBullet queries)."""
-        hit = _ROBOTS.get(world)
-        if hit is None:
-            hit = _ROBOTS[world] = cls._build(world)
-        return hit
-
-    @classmethod
-    def _build(cls, world) -> _Robot:
         model = world.model
         k = {"physicsClientId": world.client}
         by_name = {}

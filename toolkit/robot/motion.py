@@ -106,11 +106,9 @@ class GraspMotion:
     def raised(self, q_pre: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
         """Arm joints of ``q_pre`` with both palms raised by each of ``via_lift_m`` (orientation
         kept, damped least squares), those within the joint limits."""
-        from types import SimpleNamespace
+        from .execution import _Robot, palm_lift_waypoints
 
-        from .execution import palm_lift_waypoints
-
-        robot = SimpleNamespace(kin=self.kin, to_kin=self.order.to_kin, to_model=self.order.to_model)
+        robot = _Robot.create(self.world)
         out = []
         for dz in self.config.via_lift_m:
             x = palm_lift_waypoints(robot, q_pre, dz, step_m=0.02)[-1][self.arm_idx]
