@@ -308,6 +308,14 @@ class World:
         self._contact_keys = [(s, f) for s in SIDES for f in USED_FINGERS]
         self._contact_idx = [self._link_index[self.model.contact_links[s][f]] for s, f in self._contact_keys]
         self._q = np.array(self.model.home, dtype=float)
+        # (links, joints) bool: joint j is on link i's chain to the base (link i's own included)
+        n = len(info)
+        self._chains = np.zeros((n, n), dtype=bool)
+        for i in range(n):
+            j = i
+            while j != -1:
+                self._chains[i, j] = True
+                j = self._parent[j]
 
     def _group(self, i: int) -> int:
         """Root link of the rigid group (links joined by fixed joints) that holds link i."""
@@ -315,20 +323,11 @@ class World:
             i = self._parent[i]
         return i
 
-    def _path_joints(self, a: int, b: int) -> list[int]:
+    def _path_joints(self, a: int, b: int) -> np.ndarray:
         """The joints on the kinematic path between links a and b (each link below their
-        common ancestor, by the index of the joint that carries it)."""
-
-        def chain(i: int) -> list[int]:
-            out = [i]
-            while i != -1:
-                i = self._parent[i]
-                out.append(i)
-            return out
-
-        ca, cb = chain(a), chain(b)
-        common = next(i for i in ca if i in set(cb))
-        return ca[: ca.index(common)] + cb[: cb.index(common)]
+        common ancestor, by the index of the joint that carries it): the symmetric difference
+        of their chains to the base, whose common part is above both."""
+        return np.flatnonzero(self._chains[a] ^ self._chains[b])
 
     def _joint_hops(self, a: int, b: int) -> int:
         """Movable joints on the kinematic path between links a and b."""
@@ -770,26 +769,12 @@ class World:
         hit = self._moving_pairs.get(moving)
         if hit is not None:
             return hit
-        # a link's chain to the root holds the joints that carry it; the path between two links
-        # is the symmetric difference of their chains (the common part is above both)
-        X = self._chain_matrix()[:, sorted(moving)]
+        # a pair moves when one of the joints is on its path (see _path_joints)
+        X = self._chains[:, sorted(moving)]
         keep = np.flatnonzero((X[self._pair_a] ^ X[self._pair_b]).any(axis=1))
         out = self._moving_pairs[moving] = keep.astype(int)
         out.flags.writeable = False
         return out
-
-    def _chain_matrix(self) -> np.ndarray:
-        """(links, joints) bool: joint j is on link i's chain to the base (link i's own included)."""
-        if getattr(self, "_chains", None) is None:
-            n = len(self._parent)
-            A = np.zeros((n, n), dtype=bool)
-            for i in range(n):
-                j = i
-                while j != -1:
-                    A[i, j] = True
-                    j = self._parent[j]
-            self._chains = A
-        return self._chains
 
     # ------------------------------------------------------------------------------ picture
     def render(self, width: int = 640, height: int = 480, eye=(0.0, 1.9, 1.5), target=(0.0, 0.35, 0.45),
