@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -133,6 +133,7 @@ class IKWorld(JointOrder):
     world: object  # toolkit.robot.world.World
     model: object  # toolkit.robot.urdf.RobotModel
     perm: np.ndarray  # model joint i is kinematics index perm[i]
+    _arm_pairs: dict = field(default_factory=dict, repr=False)  # arm dofs -> world self-pair indices
 
     @classmethod
     def create(cls, world, model, kin: Kinematics) -> "IKWorld":
@@ -150,11 +151,9 @@ class IKWorld(JointOrder):
     def arm_pairs(self, arm_dofs: np.ndarray) -> np.ndarray:
         """Indices into the world's self pairs moved by the kinematics joints ``arm_dofs``."""
         key = tuple(int(i) for i in arm_dofs)
-        cache = self.__dict__.setdefault("_arm_pairs", {})
-        if key not in cache:
-            model_joints = np.flatnonzero(np.isin(self.perm, arm_dofs))
-            cache[key] = self.world.moving_pairs(model_joints)
-        return cache[key]
+        if key not in self._arm_pairs:
+            self._arm_pairs[key] = self.world.moving_pairs(np.flatnonzero(np.isin(self.perm, arm_dofs)))
+        return self._arm_pairs[key]
 
 
 class _Solver:
@@ -483,7 +482,7 @@ _TURNS = 2 * np.pi * np.arange(-2, 3)
 def _wrap_into(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
     """q + 2 pi k per joint, inside [lo, hi] and nearest ``ref``; None if a joint cannot fit."""
     out = _wrap_all(np.asarray(q, float)[None], lo, hi, ref)
-    return None if out is None or len(out) == 0 else out[0]
+    return out[0] if len(out) else None
 
 
 def _wrap_all(Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: np.ndarray) -> np.ndarray:
