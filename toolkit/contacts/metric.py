@@ -10,10 +10,10 @@ about ``torque_origin`` and divided by ``torque_scale_m``.
 Order of work per candidate: an exact strict force-closure gate (rank 6 and a
 strictly positive combination giving zero wrench, via NNLS, ~50 us); a cheap
 upper bound of Q1 from the support function in fixed directions (rejects most
-grasps below the threshold without a hull); then the qhull hull. The search
+grasps below the threshold without a hull); then the qhull hull.  The search
 (:func:`toolkit.contacts.search.candidate_grasps`) also screens along the nearest
-facets of the hulls it found below the threshold (:func:`hull_nearest_facets`).  A grasp not in
-force closure, or whose hull is degenerate, scores exactly 0.
+facets of the hulls it found below the threshold (:func:`hull_nearest_facets`).
+A grasp not in force closure, or whose hull is degenerate, scores exactly 0.
 """
 
 from __future__ import annotations

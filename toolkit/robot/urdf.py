@@ -15,8 +15,8 @@ import glob
 import hashlib
 import importlib.util
 import os
-import site
 import re
+import site
 import sysconfig
 import tempfile
 import xml.etree.ElementTree as ET
