@@ -181,8 +181,6 @@ class _TripletSampler:
         seen from the front shows no end face): the end-cap preference then falls back to every
         point, for the whole hand, so that clouds that do show the caps sample exactly as before."""
         lim = self.config.min_axial_normal
-        if lim <= -1.0:
-            return True
         key = (id(slices), id(cloud))
         hit = self._caps.get(key)
         if hit is None:
