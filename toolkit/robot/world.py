@@ -707,20 +707,25 @@ class World:
         )
 
     def in_collision(
-        self, q, allowed_object_links: Iterable[str] = (), margin: float = 0.0, pairs: np.ndarray | None = None
+        self, q, allowed_object_links: Iterable[str] = (), margin: float = 0.0, pairs: np.ndarray | None = None,
+        env_margin: float | None = None,
     ) -> bool:
         """True when ``q`` collides with the support, the object or itself (stops at the first hit).
 
+        ``margin``: links closer than this collide; ``env_margin``: the same against the support
+        and the object only (default ``margin``), e.g. a clearance from the table for paths that
+        the arms follow with some tracking error, while the arms may pass each other closer.
         ``pairs``: the self-collision pairs to check (indices into :attr:`self_pairs`, e.g.
         :meth:`moving_pairs`; default all).  The support and the object are queried only for
         the links that bounding spheres do not certify clear (:meth:`_certified`): the same
         answer, without PyBullet's mesh queries for a robot far from the object."""
         self.set_q(q)
         allowed = tuple(allowed_object_links)
-        sup, obj = self._certified(allowed, float(margin))
+        env = float(margin if env_margin is None else env_margin)
+        sup, obj = self._certified(allowed, env)
         return bool(
-            (not sup and self.support_collisions(margin, first=True))
-            or (not obj and self.object_collisions(allowed, margin, first=True))
+            (not sup and self.support_collisions(env, first=True))
+            or (not obj and self.object_collisions(allowed, env, first=True))
             or self.self_collisions(margin, first=True, pairs=pairs)
         )
 
