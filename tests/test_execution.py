@@ -16,8 +16,10 @@ from toolkit.robot.execution import (
     ExecutionResult,
     _Track,
     approach_path,
+    _Robot,
     balanced_grip_forces,
     execute_grasp,
+    holding_torque,
     write_frames,
     write_gif,
 )
@@ -154,6 +156,74 @@ def _quality(res, mu: float, rows=slice(None)):
     g = res.grasp
     metric = FerrariCanny(FerrariCanny.Config(mu=mu))
     return metric.evaluate(g.points[rows], g.normals[rows], g.quality.torque_origin, g.quality.torque_scale_m)
+
+
+def test_holding_torque_grows_with_the_weight_and_falls_with_friction(world, planned):
+    """The least finger torque that carries the weight is linear in the mass (no least normal
+    force: the optimum scales), never higher with more friction, infinite without friction to
+    hold with, and within the Allegro's rated torque for the rugby ball's own 0.44 kg."""
+    obj, res = planned
+    robot = _Robot.create(world)
+    q = np.array(res.ik["q"])
+    mesh = world.object_mesh
+    t1 = holding_torque(robot, q, mesh, 1.0, 0.4, 0.0)
+    assert 0.0 < t1 < np.inf
+    assert holding_torque(robot, q, mesh, 3.0, 0.4, 0.0) == pytest.approx(3.0 * t1, rel=1e-3)
+    assert holding_torque(robot, q, mesh, 1.0, 0.8, 0.0) <= t1 * (1 + 1e-6)
+    assert holding_torque(robot, q, mesh, 1.0, 0.4, 3.0) >= t1 * (1 - 1e-6)  # pressing harder costs torque
+    assert holding_torque(robot, q, mesh, 1.0, 1e-4, 0.0) == np.inf
+    assert holding_torque(robot, q, mesh, obj.mass_kg, 0.4, 0.0) <= ExecutionConfig().finger_torque_nm
+
+
+def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
+    """Before planning, an IK solution whose fingertips cannot carry the weight with the rated
+    torque is skipped (at most screen_max_skips times); the one needing the least torque is kept
+    for the end of the search.  The rugby ball's own mass passes; 40 kg does not."""
+    import dataclasses
+
+    from toolkit.pipeline import resolve_pipeline
+    from toolkit.result import GraspResult
+    from toolkit.robot.description import default_description
+    from toolkit.robot_stages import IKOutcome, RobotStages
+
+    obj, res = planned
+    q = np.array(res.ik["q"])
+    out = IKOutcome(True, q, 0.001, 1)
+    stages = ("contacts", "ik", "plan", "execute")
+    pipe = resolve_pipeline({"execution": {"screen_max_skips": 2}})
+    light = RobotStages(obj, pipe, default_description(), stages)
+    result = GraspResult.start(obj, 0, stages)
+    assert not light.skip_unheld(res.grasp, out, result)
+    assert light.fallback is None and "holding" not in result.notes
+    heavy = RobotStages(dataclasses.replace(obj, mass_kg=40.0), pipe, default_description(), stages)
+    assert heavy.skip_unheld(res.grasp, out, result) and heavy.skip_unheld(res.grasp, out, result)
+    assert not heavy.skip_unheld(res.grasp, out, result)  # the cap: the next solution goes on
+    tau, grasp, kept = heavy.fallback
+    assert tau == pytest.approx(40.0 / obj.mass_kg * light.holding_torque(q), rel=1e-3)
+    assert grasp is res.grasp and kept is out
+    assert "2 IK solution(s) skipped" in result.notes["holding"]
+    off = RobotStages(dataclasses.replace(obj, mass_kg=40.0), resolve_pipeline({"execution": {"screen_holding": False}}),
+                      default_description(), stages)
+    assert not off.skip_unheld(res.grasp, out, result)
+    no_exec = RobotStages(dataclasses.replace(obj, mass_kg=40.0), pipe, default_description(), stages[:3])
+    assert not no_exec.skip_unheld(res.grasp, out, result)
+
+
+@pytest.mark.slow
+def test_a_grasp_too_heavy_for_the_fingers_is_executed_last_and_not_lifted(planned):
+    """A 40 kg rugby ball: every IK solution fails the holding screen; after the cap the search
+    goes on, and the grasp executed is reported (its grasp, IK and plan) with its verdict."""
+    import dataclasses
+
+    from toolkit.pipeline import resolve_pipeline, run_query
+
+    obj, res = planned
+    heavy = dataclasses.replace(obj, mass_kg=40.0)
+    out = run_query(heavy, resolve_pipeline({"execution": {"screen_max_skips": 1}}), seed=res.seed, stages="execute")
+    assert "1 IK solution(s) skipped" in out.notes["holding"]
+    assert out.failed_stage == "execution" and not out.execution["lifted"]
+    assert out.holding_torque_nm > ExecutionConfig().finger_torque_nm
+    assert out.plan["success"] and np.allclose(out.plan["waypoints"][-1], out.ik["q"])
 
 
 @pytest.mark.slow

@@ -252,6 +252,7 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
     from .catalog import catalog_names
     from .objects import load_object
     from .pipeline import resolve_pipeline, run_query
+    from .robot.execution import ExecutionConfig
 
     names = catalog_names() if objects == "all" else [s.strip() for s in objects.split(",") if s.strip()]
     pipe = resolve_pipeline({"planner": {"name": planner}} if planner else {})
@@ -277,7 +278,13 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
             "path_rad_median": float(np.median(lengths)) if lengths else float("nan"),
         }
         if execute:
+            # holdable: the rated finger torque can carry the weight at the executed grasp at all
+            # (holding_torque); a grasp that is not drops whatever the controller does
+            rated = ExecutionConfig(**pipe.execution).finger_torque_nm
+            held = [r for r in planned if r.holding_torque_nm is not None and r.holding_torque_nm <= rated]
+            out["holdable"] = len(held)
             out["lifted"] = sum(bool(r.execution and r.execution["lifted"]) for r in planned)
+            out["lifted_of_holdable"] = sum(bool(r.execution and r.execution["lifted"]) for r in held)
         out["failed"] = ",".join(sorted({r.failed_stage for r in res if not r.success})) or "-"
         return out
 

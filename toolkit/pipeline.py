@@ -287,7 +287,7 @@ def run_query(
                 ok = robot.try_candidate(grasp, result, timings, counts, prog)
                 n_candidates += 1
                 if ok or robot.stop or n_candidates >= pipeline.search.max_candidates:
-                    if ok:
+                    if ok or robot.stop:  # report the grasp that was executed, held or not
                         result.grasp, result.approach_axis = grasp, axis
                         result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
                     break
@@ -303,6 +303,10 @@ def run_query(
                 break
             if time.perf_counter() > deadline:
                 break
+        if robot is not None and prog.deepest < goal:
+            fallback = robot.try_fallback(result, timings, prog)
+            if fallback is not None:
+                result.grasp, result.approach_axis = fallback, fallback.axis
     finally:
         if robot is not None:
             result.frames = robot.frames

@@ -69,6 +69,9 @@ class GraspResult:
     trace: SearchTrace | None = None
     frames: list = field(default_factory=list, repr=False)  # RGB frames of the execution (record=True)
     notes: dict[str, str] = field(default_factory=dict)  # per stage, why it ended as it did (not in the JSON)
+    #: the least finger-joint torque (N m) with which the executed grasp carries the object's
+    #: weight (toolkit.robot.execution.holding_torque; not in the JSON), None when not executed
+    holding_torque_nm: float | None = None
 
     @classmethod
     def start(cls, obj: LoadedObject, seed: int, stages: tuple[str, ...]) -> "GraspResult":

@@ -95,6 +95,10 @@ class RobotStages:
 
             self.exec_config = ExecutionConfig(**pipeline.execution)
         self.stop = False  # set once a grasp was executed: the search ends with that verdict
+        self.unheld = 0  # IK solutions skipped because the fingers cannot carry the weight there
+        self.least_torque = np.inf  # of those, the least holding torque (N m)
+        self._exec_robot = None
+        self.fallback = None  # (holding torque, grasp, IKOutcome) of the best skipped solution
         self.frames: list = []
         self.order = IKWorld.create(self.world, self.model, self.kin)
         self.clearance = {}
@@ -238,6 +242,12 @@ class RobotStages:
         prog.passed("ik")
         if self.motion is None:
             return True
+        if self.skip_unheld(grasp, out, result):
+            return False
+        return self.plan_and_execute(out, result, timings, prog)
+
+    def plan_and_execute(self, out: IKOutcome, result, timings, prog) -> bool:
+        """Plan from home to the IK solution ``out``; execute the plan when asked for."""
         t = time.perf_counter()
         mo = self.motion.plan(out.q, seed=self.seed * 1000 + self.n_plans)
         timings.planning += (time.perf_counter() - t) * 1e3
@@ -252,6 +262,49 @@ class RobotStages:
             return True
         return self.execute(mo.waypoints, result, timings, prog)
 
+    def try_fallback(self, result, timings, prog):
+        """When the search ended without an execution and the holding screen skipped IK
+        solutions: plan and execute the one needing the least finger torque (its lift is the
+        physical verdict).  Returns its grasp, or None when there is none."""
+        if self.stop or self.fallback is None:
+            return None
+        _, grasp, out = self.fallback
+        self.fallback = None
+        result.ik = self.ik_record(out)
+        self.plan_and_execute(out, result, timings, prog)
+        return grasp
+
+    def skip_unheld(self, grasp, out: IKOutcome, result) -> bool:
+        """With execution asked for and ``screen_holding`` on: True (skip this candidate) when the
+        fingertips at the IK solution ``out`` cannot carry the object's weight with the rated
+        finger torque (:func:`~toolkit.robot.execution.holding_torque`), at most
+        ``screen_max_skips`` times.  The skipped solution needing the least torque is kept for
+        :meth:`try_fallback`."""
+        cfg = self.exec_config
+        if cfg is None or not cfg.screen_holding or self.unheld >= cfg.screen_max_skips:
+            return False
+        tau = self.holding_torque(out.q)
+        if tau <= cfg.finger_torque_nm:
+            return False
+        self.unheld += 1
+        if self.fallback is None or tau < self.fallback[0]:
+            self.fallback = (tau, grasp, out)
+        self.least_torque = min(self.least_torque, tau)
+        result.notes["holding"] = (
+            f"{self.unheld} IK solution(s) skipped: the fingertips cannot carry {self.mass_kg:g} kg with "
+            f"{cfg.finger_torque_nm:g} N m per finger joint (least needed {self.least_torque:.2f} N m)"
+        )
+        return True
+
+    def holding_torque(self, q_model: np.ndarray) -> float:
+        """:func:`~toolkit.robot.execution.holding_torque` at ``q_model`` for this object's
+        weight and the execution's friction (no least normal force: a necessary condition)."""
+        from .robot.execution import _Robot, holding_torque
+
+        if self._exec_robot is None:
+            self._exec_robot = _Robot.create(self.world)
+        return holding_torque(self._exec_robot, q_model, self.world.object_mesh, self.mass_kg, self.exec_config.mu, 0.0)
+
     def execute(self, waypoints, result, timings, prog) -> bool:
         """Run the planned grasp in physics once; its verdict ends the search (the lift is the
         test of the planned grasp, not a filter on candidates)."""
@@ -259,6 +312,7 @@ class RobotStages:
 
         t = time.perf_counter()
         rng = np.random.default_rng(np.random.SeedSequence(self.seed).spawn(4)[3])
+        result.holding_torque_nm = self.holding_torque(np.asarray(waypoints)[-1])
         ex = execute_grasp(self.world, np.asarray(waypoints), mass_kg=self.mass_kg, config=self.exec_config,
                            record=self.record, rng=rng)
         timings.execution += (time.perf_counter() - t) * 1e3

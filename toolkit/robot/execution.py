@@ -127,6 +127,14 @@ class ExecutionConfig(BaseModel):
     )
     push_margin: float = Field(1.5, ge=1, description="the pushing joint's torque limit is the planned torque times this")
     squeeze_rad: float = Field(0.3, gt=0, le=1.5, description="finger targets this far past the contact")
+    screen_holding: bool = Field(
+        True, description="before planning, skip IK solutions at which the fingertips cannot carry the weight with "
+        "finger_torque_nm (holding_torque); the search moves on to the next candidate",
+    )
+    screen_max_skips: int = Field(
+        10, ge=0, description="after this many skipped candidates the screen is off: the next IK solution is planned "
+        "and executed (its verdict is the physical one)",
+    )
     close_s: float = Field(0.4, gt=0, description="finger targets ramp past the contacts over this time")
     grip_settle_s: float = Field(0.3, ge=0, description="wait after closing, before the lift")
     # lift and hold
@@ -466,6 +474,21 @@ class GripPlan:
     def normal_range_n(self) -> tuple[float, float]:
         f = np.linalg.norm(self.forces, axis=1)
         return float(f.min()), float(f.max())
+
+
+def holding_torque(robot: _Robot, q: np.ndarray, mesh, mass_kg: float, mu: float, min_normal: float) -> float:
+    """The least torque (N m) the most loaded finger joint needs for the six fingertips at ``q``
+    (model order) to carry the weight of ``mass_kg`` (centre of mass: ``mesh``'s, world frame)
+    inside friction cones of ``mu``, each pressing at least ``min_normal`` N
+    (:func:`balanced_grip_forces` with the fingers' Jacobians); ``inf`` when no distribution
+    exists.  Above the hand's rated torque the grasp cannot hold the object, whatever the
+    controller does."""
+    pts, pad = pad_normals(robot, q)
+    inward = inward_normals(mesh, pts, pad)
+    com = np.asarray(mesh.center_mass if mesh.is_volume else mesh.centroid, dtype=float)
+    load = np.array([0.0, 0.0, mass_kg * GRAVITY_M_S2])
+    out = balanced_grip_forces(pts, inward, com, load, mu, min_normal, contact_jacobians(robot, q))
+    return np.inf if out is None else float(out[1])
 
 
 def plan_grip(robot: _Robot, cfg: ExecutionConfig, q_grasp: np.ndarray, mesh, com: np.ndarray, mass_kg: float,
