@@ -455,3 +455,33 @@ def test_quick_experiment_end_to_end(tmp_path):
     summary = read_rows(out / "summary.csv")
     assert {r["variant"] for r in summary} == {"analytic", "lm"}
     assert all(r["ik_pct"] != "" for r in summary if r["fc_grasps"] != "0")
+
+
+def test_report_tables_show_the_stages_that_ran():
+    """The report's tables have the path and lift columns (and the planning time) only when
+    those stages ran, in Markdown and LaTeX alike, cells in the header's order."""
+    from toolkit.report import ALL, SUMMARY_COLUMNS, _columns, _md_table, _tex_table
+
+    base = dict.fromkeys(SUMMARY_COLUMNS)
+    base.update(object=ALL, variant="v", trials=4, crashed=0, fc_pct=100.0, ik_pct=75.0, quality_mean=0.05,
+                t_contacts_ms_mean=12.0, t_ik_ms_median=3.0, t_total_ms_mean=40.0)
+    ik_only = dict(base)
+    planned = dict(base, path_pct=66.7, t_planning_ms_median=123.4)
+    lifted = dict(planned, lift_pct=50.0)
+    for row, heads in ((ik_only, []), (planned, ["path % of IK", "planning ms (median)"]),
+                       (lifted, ["path % of IK", "lift % of path", "planning ms (median)"])):
+        md = _md_table([row], _columns([row])).splitlines()
+        head = [c.strip() for c in md[0].strip("|").split("|")]
+        cells = [c.strip() for c in md[2].strip("|").split("|")]
+        assert len(head) == len(cells) == 10 + len(heads)
+        for h in ("path % of IK", "lift % of path", "planning ms (median)"):
+            assert (h in head) == (h in heads)
+        if "planning ms (median)" in head:
+            assert cells[head.index("planning ms (median)")] == "123.4"
+            assert cells[head.index("path % of IK")] == "66.7"
+        assert cells[head.index("total ms (mean)")] == "40.0"
+        tex = _tex_table([row], "c", "l", "Variant", _columns([row]))
+        header = next(line for line in tex.splitlines() if line.startswith("Variant"))
+        data = next(line for line in tex.splitlines() if line.startswith("v &"))
+        assert header.count("&") == data.count("&") == 7 + len(heads)
+        assert ("Path" in header) == bool(heads) and ("Lift" in header) == ("lift % of path" in heads)

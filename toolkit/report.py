@@ -351,21 +351,36 @@ def plot_quality(trials: list[Trial], path: Path) -> Path:
 
 
 # ----------------------------------------------------------------------------- documents
-def _md_table(rows: list[dict[str, Any]], ik: bool) -> str:
-    head = ["object", "variant", "trials", "crashed", "FC %", "IK % of FC", "path %", "lift %",
-            "quality (mean)", "contacts ms (mean)", "IK ms (median)", "total ms (mean)"]
-    if not ik:
-        head.remove("IK % of FC")
-        head.remove("IK ms (median)")
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" if i < 2 else "---:" for i in range(len(head))) + "|"]
+def _columns(rows: list[dict[str, Any]]) -> tuple[bool, bool, bool]:
+    """(IK ran, planning ran, execution ran) in any of ``rows``."""
+    return (
+        any(r["ik_pct"] is not None for r in rows),
+        any(r["path_pct"] is not None for r in rows),
+        any(r["lift_pct"] is not None for r in rows),
+    )
+
+
+def _md_table(rows: list[dict[str, Any]], stages: tuple[bool, bool, bool]) -> str:
+    ik, plan, lift = stages
+    cols = [
+        ("object", True, lambda r: r["object"] if r["object"] != ALL else f"**{ALL}**"),
+        ("variant", True, lambda r: r["variant"]),
+        ("trials", True, lambda r: str(r["trials"])),
+        ("crashed", True, lambda r: str(r["crashed"])),
+        ("FC %", True, lambda r: _fmt(r["fc_pct"])),
+        ("IK % of FC", ik, lambda r: _fmt(r["ik_pct"])),
+        ("path % of IK", plan, lambda r: _fmt(r["path_pct"])),
+        ("lift % of path", lift, lambda r: _fmt(r["lift_pct"])),
+        ("quality (mean)", True, lambda r: _fmt(r["quality_mean"], 4)),
+        ("contacts ms (mean)", True, lambda r: _fmt(r["t_contacts_ms_mean"])),
+        ("IK ms (median)", ik, lambda r: _fmt(r["t_ik_ms_median"])),
+        ("planning ms (median)", plan, lambda r: _fmt(r["t_planning_ms_median"])),
+        ("total ms (mean)", True, lambda r: _fmt(r["t_total_ms_mean"])),
+    ]
+    cols = [(h, f) for h, on, f in cols if on]
+    lines = ["| " + " | ".join(h for h, _ in cols) + " |", "|" + "|".join("---" if i < 2 else "---:" for i in range(len(cols))) + "|"]
     for r in rows:
-        cells = [r["object"] if r["object"] != ALL else f"**{ALL}**", r["variant"], str(r["trials"]), str(r["crashed"]),
-                 _fmt(r["fc_pct"]), _fmt(r["ik_pct"]), _fmt(r["path_pct"]), _fmt(r["lift_pct"]),
-                 _fmt(r["quality_mean"], 4), _fmt(r["t_contacts_ms_mean"]), _fmt(r["t_ik_ms_median"]), _fmt(r["t_total_ms_mean"])]
-        if not ik:
-            del cells[10]
-            del cells[5]
-        lines.append("| " + " | ".join(c if c != "" else "–" for c in cells) + " |")
+        lines.append("| " + " | ".join((f(r) or "–") for _, f in cols) + " |")
     return "\n".join(lines)
 
 
@@ -375,19 +390,29 @@ def _tex(s: str) -> str:
     return "".join(rep.get(ch, ch) for ch in s)
 
 
-def _tex_table(rows: list[dict[str, Any]], caption: str, label: str, first: str, ik: bool) -> str:
-    cols = [first, "Trials", "FC (\\%)"] + (["IK (\\%)"] if ik else []) + ["Path (\\%)", "Lift (\\%)",
-            "$Q$ (mean)", "$t_\\mathrm{contacts}$ (ms)"] + (["$t_\\mathrm{IK}$ (ms)"] if ik else []) + ["$t_\\mathrm{total}$ (ms)"]
+def _tex_table(rows: list[dict[str, Any]], caption: str, label: str, first: str, stages: tuple[bool, bool, bool]) -> str:
+    ik, plan, lift = stages
+    cols = [
+        ("Trials", True, lambda r: str(r["trials"])),
+        ("FC (\\%)", True, lambda r: _fmt(r["fc_pct"])),
+        ("IK (\\%)", ik, lambda r: _fmt(r["ik_pct"])),
+        ("Path (\\%)", plan, lambda r: _fmt(r["path_pct"])),
+        ("Lift (\\%)", lift, lambda r: _fmt(r["lift_pct"])),
+        ("$Q$ (mean)", True, lambda r: _fmt(r["quality_mean"], 4)),
+        ("$t_\\mathrm{contacts}$ (ms)", True, lambda r: _fmt(r["t_contacts_ms_mean"])),
+        ("$t_\\mathrm{IK}$ (ms)", ik, lambda r: _fmt(r["t_ik_ms_median"])),
+        ("$t_\\mathrm{plan}$ (ms)", plan, lambda r: _fmt(r["t_planning_ms_median"])),
+        ("$t_\\mathrm{total}$ (ms)", True, lambda r: _fmt(r["t_total_ms_mean"])),
+    ]
+    cols = [(h, f) for h, on, f in cols if on]
     out = ["\\begin{table}[t]", "\\centering", f"\\caption{{{caption}}}", f"\\label{{{label}}}",
-           "\\begin{tabular}{l" + "r" * (len(cols) - 1) + "}", "\\toprule", " & ".join(cols) + " \\\\", "\\midrule"]
+           "\\begin{tabular}{l" + "r" * len(cols) + "}", "\\toprule", " & ".join([first] + [h for h, _ in cols]) + " \\\\", "\\midrule"]
     for r in rows:
         name = r["object"] if first == "Object" else r["variant"]
         if r["object"] == ALL and first == "Object":
             out.append("\\midrule")
             name = "All objects"
-        cells = [_tex(name), str(r["trials"]), _fmt(r["fc_pct"])] + ([_fmt(r["ik_pct"])] if ik else []) + [
-            _fmt(r["path_pct"]), _fmt(r["lift_pct"]), _fmt(r["quality_mean"], 4), _fmt(r["t_contacts_ms_mean"])
-        ] + ([_fmt(r["t_ik_ms_median"])] if ik else []) + [_fmt(r["t_total_ms_mean"])]
+        cells = [_tex(name)] + [f(r) for _, f in cols]
         out.append(" & ".join(c if c else "--" for c in cells) + " \\\\")
     out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
     return "\n".join(out)
@@ -400,18 +425,20 @@ def _label_id(s: str) -> str:
 
 
 def write_tables_tex(rows: list[dict[str, Any]], path: Path, name: str) -> Path:
-    ik = any(r["ik_pct"] is not None for r in rows)
+    stages = _columns(rows)
     variants = _ordered(r["variant"] for r in rows)
-    note = ("FC: trials with a force-closure grasp; IK: of those, the ones whose whole-system IK was solved; "
-            "times: mean over the trials that ran the stage (IK: median).")
+    note = ("FC: trials with a force-closure grasp; IK: of those, the ones whose whole-system IK was solved"
+            + ("; path: of those, the ones with a collision-free path" if stages[1] else "")
+            + ("; lift: of those, the ones whose lift held in physics" if stages[2] else "")
+            + "; times: mean over the trials that ran the stage (IK and planning: median).")
     parts = ["% Generated by toolkit.report from trials.csv; needs \\usepackage{booktabs}.", ""]
     overall = [r for r in rows if r["object"] == ALL]
     parts.append(_tex_table(overall, f"{_tex(name)}: every variant over all objects. {note}",
-                            f"tab:{_label_id(name)}-variants", "Variant", ik))
+                            f"tab:{_label_id(name)}-variants", "Variant", stages))
     for k, v in enumerate(variants):
         sub = [r for r in rows if r["variant"] == v]
         parts.append(_tex_table(sub, f"{_tex(name)}, variant {_tex(v)}: results per object. {note}",
-                                f"tab:{_label_id(name)}-{_label_id(v)}", "Object", ik))
+                                f"tab:{_label_id(name)}-{_label_id(v)}", "Object", stages))
     path.write_text("\n".join(parts))
     return path
 
@@ -423,15 +450,18 @@ def write_report_md(trials: list[Trial], rows: list[dict[str, Any]], pngs: dict[
     for t in trials:
         per[(t.object, t.variant)] = per.get((t.object, t.variant), 0) + 1
     n_lo, n_hi = min(per.values()), max(per.values())
-    ik = any(r["ik_pct"] is not None for r in rows)
+    stages = _columns(rows)
+    ik, plan, lift = stages
     crashed = [t for t in trials if t.crashed]
+    ran = ["contact search"] + (["whole-system IK"] if ik else []) + (["motion planning"] if plan else []) + (
+        ["execution in physics"] if lift else [])
     lines = [
         f"# Experiment `{folder.name}`",
         "",
         f"From `trials.csv`: {len(trials)} trials = {len(objects)} objects x {len(variants)} variants x "
         + (f"{n_lo} trials" if n_lo == n_hi else f"{n_lo}-{n_hi} trials (the run is not complete)")
         + f"; {sum(t.success for t in trials)} succeeded, {len(crashed)} crashed."
-        + (" Stages: contact search and whole-system IK." if ik else " Stage: contact search."),
+        + (f" Stages: {', '.join(ran[:-1])} and {ran[-1]}." if len(ran) > 1 else " Stage: contact search."),
         "The full configuration of every variant is in [config.resolved.yaml](config.resolved.yaml).",
         "",
         f"**Objects:** {', '.join(objects)}.",
@@ -449,15 +479,20 @@ def write_report_md(trials: list[Trial], rows: list[dict[str, Any]], pngs: dict[
         "## Summary",
         "",
         "FC %: trials with a force-closure grasp. IK % of FC: of those, the trials in which some candidate's "
-        "IK was solved (PyBullet forward kinematics within 5 mm, no collision). Path and lift: not in this "
-        "version. Times in ms: contact search (cloud to force-closure search) mean, IK median, whole query mean, "
-        "each over the trials that ran the stage. All rows are in `summary.csv`, LaTeX in `tables.tex`.",
+        "IK was solved (PyBullet forward kinematics within 5 mm, no collision). "
+        + ("Path % of IK: of the IK-solved trials, those with a collision-free path from home (re-checked at 1 cm "
+           "of link motion). " if plan else "")
+        + ("Lift % of path: of those, the trials whose object rose 10 cm and stayed in the hands for 2 s in "
+           "physics. " if lift else "")
+        + "Times in ms: contact search (cloud to force-closure search) mean, IK"
+        + (" and planning" if plan else "") + " median, whole query mean, each over the trials that ran the stage. "
+        "All rows are in `summary.csv`, LaTeX in `tables.tex`.",
         "",
-        _md_table([r for r in rows if r["object"] == ALL], ik),
+        _md_table([r for r in rows if r["object"] == ALL], stages),
         "",
         "### Per object",
         "",
-        _md_table([r for r in rows if r["object"] != ALL], ik),
+        _md_table([r for r in rows if r["object"] != ALL], stages),
         "",
         "## Figures",
         "",
