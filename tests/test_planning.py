@@ -136,6 +136,26 @@ def test_via_points_are_validated():
         PlanProblem(START, GOAL, LO, HI, wall_free, via=(HI + 1.0,))
 
 
+def test_via_callable_is_called_only_when_the_line_is_blocked():
+    """A callable via is computed once, when the straight line is blocked, and validated then;
+    a clear straight line never calls it."""
+    over = vec(0.0, 3.0)
+    calls = []
+
+    def via():
+        calls.append(1)
+        return (over,)
+
+    clear = PlanProblem(vec(-1.0, 2.5), vec(1.0, 2.5), LO, HI, wall_free, displacement=linear_displacement, via=via)
+    assert PLANNER.build("rrt_connect").plan(clear).extras.get("straight_line") is True and calls == []
+    r = PLANNER.build("rrt_connect").plan(wall_problem(seed=4, via=via))
+    assert r.success and r.extras.get("via") == 0 and calls == [1]
+    assert np.array_equal(r.waypoints, np.stack([START, over, GOAL]))
+    bad = PlanProblem(START, GOAL, LO, HI, wall_free, via=lambda: (HI + 1.0,))
+    with pytest.raises(InputError, match="limits"):
+        bad.via_points()
+
+
 def test_interpolate_fails_through_the_wall_naming_the_fraction():
     r = PLANNER.build("interpolate").plan(wall_problem())
     assert not r.success

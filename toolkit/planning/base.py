@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import numbers
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -52,7 +52,9 @@ class PlanProblem:
     any robot link moves between two configurations; every result is then re-checked at
     1 cm of link motion.  ``seed`` makes the planners reproducible.  ``via``: configurations
     a path may well pass through (hints, each within the bounds): planners that try the
-    straight line first then try ``start -> via -> goal`` for each, in order, before searching."""
+    straight line first then try ``start -> via -> goal`` for each, in order, before searching.
+    It may be a zero-argument callable that returns them: then they are computed (and
+    validated) only when the straight line is blocked, by :meth:`via_points`."""
 
     start: np.ndarray
     goal: np.ndarray
@@ -62,7 +64,7 @@ class PlanProblem:
     seed: int = 0
     resolution_rad: float = 0.02
     displacement: Callable[[np.ndarray, np.ndarray], float] | None = None
-    via: tuple[np.ndarray, ...] = ()
+    via: tuple[np.ndarray, ...] | Callable[[], Sequence[np.ndarray]] = ()
 
     def __post_init__(self):
         for name in ("start", "goal", "lower", "upper"):
@@ -90,16 +92,26 @@ class PlanProblem:
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise InputError(f"PlanProblem.seed: expected an integer >= 0, got {self.seed!r}")
         self.seed = int(self.seed)
-        via = []
-        for k, v in enumerate(self.via):
+        if not callable(self.via):
+            self.via = self._checked_via(self.via)
+        self.resolution_rad = float(self.resolution_rad)
+
+    def _checked_via(self, points) -> tuple[np.ndarray, ...]:
+        n, via = len(self.start), []
+        for k, v in enumerate(points):
             v = np.array(v, dtype=float)
             if v.shape != (n,) or not np.all(np.isfinite(v)):
                 raise InputError(f"PlanProblem.via[{k}]: expected {n} finite values, got {v.tolist()}")
             if np.any((v < self.lower) | (v > self.upper)):
                 raise InputError(f"PlanProblem.via[{k}]: outside the joint limits")
             via.append(v)
-        self.via = tuple(via)
-        self.resolution_rad = float(self.resolution_rad)
+        return tuple(via)
+
+    def via_points(self) -> tuple[np.ndarray, ...]:
+        """The via configurations, validated; a callable ``via`` is called once, here."""
+        if callable(self.via):
+            self.via = self._checked_via(self.via())
+        return self.via
 
     @property
     def dof(self) -> int:

@@ -230,7 +230,7 @@ def straight_lines(problem: PlanProblem, check: CountingCheck) -> SearchOutcome 
     fine = problem.displacement is not None
     if valid(problem.start, problem.goal):
         return SearchOutcome(True, np.stack([problem.start, problem.goal]), "ok", {"straight_line": True}, rechecked=fine)
-    for k, v in enumerate(problem.via):
+    for k, v in enumerate(problem.via_points()):
         if check(v) and valid(problem.start, v) and valid(v, problem.goal):
             return SearchOutcome(
                 True, np.stack([problem.start, v, problem.goal]), "ok", {"straight_line": True, "via": k}, rechecked=fine

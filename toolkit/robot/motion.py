@@ -176,7 +176,8 @@ class GraspMotion:
 
         problem = PlanProblem(
             start=q_home_open[self.arm_idx], goal=q_pre[self.arm_idx], lower=lo, upper=hi,
-            is_valid=valid_arms, seed=int(seed), displacement=disp_arms, via=self.raised(q_pre, lo, hi),
+            is_valid=valid_arms, seed=int(seed), displacement=disp_arms,
+            via=lambda: self.raised(q_pre, lo, hi),  # computed only if the straight line is blocked
         )
         res = self.planner.plan(problem)
         transit = np.repeat(q_home_open[None], len(res.waypoints), axis=0)
