@@ -125,23 +125,28 @@ def test_margin_on_a_1cm_gap(world):
     assert world.in_collision(world.model.home, margin=0.015)
 
 
-def test_env_margin_applies_to_the_table_not_to_the_arms_own_links(world):
-    """env_margin is the clearance from the support and the object only: a table 1 cm below
-    the elbow is a collision with env_margin 1.5 cm, whatever margin the self-collision
-    check uses; and a configuration whose own links are 1 cm apart stays valid with env_margin
-    alone (the transit's clearance from the table must not forbid the arms passing close)."""
+def test_support_margin_applies_to_the_table_only(world):
+    """support_margin is the clearance from the support alone: a table 1 cm below the elbow is
+    a collision with support_margin 1.5 cm whatever the margin, and not with 0.5 cm; the
+    object and the robot's own links keep ``margin`` (the transit's clearance from the table
+    must not forbid the hands nearing the object or the arms passing each other)."""
     elbow, _ = world.link_pose("right_forearm_link")
     world.add_support(size=(0.3, 0.3, 0.05), xy=elbow[:2], top_z=0.0)
     d = min(c.distance for c in world.support_collisions(margin=5.0))
     world.add_support(size=(0.3, 0.3, 0.05), xy=elbow[:2], top_z=d - 0.01)
     home = world.model.home
-    assert not world.in_collision(home, margin=0.0, env_margin=0.005)
-    assert world.in_collision(home, margin=0.0, env_margin=0.015)
-    assert world.in_collision(home, margin=0.015, env_margin=0.0) == bool(world.self_collisions(margin=0.015))
+    assert not world.in_collision(home, margin=0.0, support_margin=0.005)
+    assert world.in_collision(home, margin=0.0, support_margin=0.015)
     gap = min(c.distance for c in world.self_collisions(margin=1.0))  # home's closest own links
     world.remove_support()
-    assert not world.in_collision(home, margin=0.0, env_margin=gap + 0.01)
-    assert world.in_collision(home, margin=gap + 0.001, env_margin=0.0)
+    assert not world.in_collision(home, margin=0.0, support_margin=gap + 0.01)
+    assert world.in_collision(home, margin=gap + 0.001, support_margin=0.0)
+    # an object 1 cm from the right palm: the support margin does not reach it
+    palm, _ = world.link_pose("right_palm_link")
+    world.load_object(box_at(palm + [0.0, 0.0, 0.2], 0.05), support=False)
+    d_obj = min(c.distance for c in world.object_collisions(margin=5.0))
+    assert not world.in_collision(home, margin=0.0, support_margin=d_obj + 0.01)
+    assert world.in_collision(home, margin=d_obj + 0.001, support_margin=0.0)
 
 
 def test_support_under_the_object(world):

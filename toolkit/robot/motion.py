@@ -28,10 +28,10 @@ from pydantic import BaseModel, ConfigDict, Field
 from .description import SIDES
 
 TRANSIT_MARGIN_M = 0.0  # clearance between the robot's own links during transit (touching is a collision)
-#: clearance of every link from the support and the object during transit: the arms follow a
-#: path with a tracking error (about 0.01 rad at 1 rad/s in physics), and an arm planned to pass
-#: the table within millimetres hits it (rugby ball, seed 2: 2 mm, 978 N on the table edge)
-TRANSIT_ENV_MARGIN_M = 0.01
+#: clearance of every link from the support during transit: the arms follow a path with a
+#: tracking error (about 0.01 rad at 1 rad/s in physics), and an arm planned to pass the table
+#: within millimetres hits it (rugby ball, seed 2: 2 mm, 978 N on the table edge)
+TRANSIT_SUPPORT_MARGIN_M = 0.01
 APPROACH_MARGIN_M = 0.0
 
 
@@ -81,7 +81,7 @@ class GraspMotion:
     # ------------------------------------------------------------------ checks
     def valid_transit(self, q_model: np.ndarray) -> bool:
         self.checks += 1
-        return not self.world.in_collision(q_model, margin=TRANSIT_MARGIN_M, env_margin=TRANSIT_ENV_MARGIN_M)
+        return not self.world.in_collision(q_model, margin=TRANSIT_MARGIN_M, support_margin=TRANSIT_SUPPORT_MARGIN_M)
 
     def valid_approach(self, q_model: np.ndarray) -> bool:
         self.checks += 1
@@ -167,7 +167,7 @@ class GraspMotion:
             q = q_home_open.copy()
             q[self.arm_idx] = x
             self.checks += 1
-            return not self.world.in_collision(q, margin=TRANSIT_MARGIN_M, pairs=self._arm_pairs, env_margin=TRANSIT_ENV_MARGIN_M)
+            return not self.world.in_collision(q, margin=TRANSIT_MARGIN_M, pairs=self._arm_pairs, support_margin=TRANSIT_SUPPORT_MARGIN_M)
 
         def disp_arms(a: np.ndarray, b: np.ndarray) -> float:
             qa, qb = q_home_open.copy(), q_home_open.copy()

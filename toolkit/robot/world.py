@@ -708,28 +708,29 @@ class World:
 
     def in_collision(
         self, q, allowed_object_links: Iterable[str] = (), margin: float = 0.0, pairs: np.ndarray | None = None,
-        env_margin: float | None = None,
+        support_margin: float | None = None,
     ) -> bool:
         """True when ``q`` collides with the support, the object or itself (stops at the first hit).
 
-        ``margin``: links closer than this collide; ``env_margin``: the same against the support
-        and the object only (default ``margin``), e.g. a clearance from the table for paths that
-        the arms follow with some tracking error, while the arms may pass each other closer.
+        ``margin``: links closer than this collide; ``support_margin``: the same against the
+        support only (default ``margin``), e.g. a clearance from the table for paths that the
+        arms follow with some tracking error, while the hands may come close to the object.
         ``pairs``: the self-collision pairs to check (indices into :attr:`self_pairs`, e.g.
         :meth:`moving_pairs`; default all).  The support and the object are queried only for
         the links that bounding spheres do not certify clear (:meth:`_certified`): the same
         answer, without PyBullet's mesh queries for a robot far from the object."""
         self.set_q(q)
         allowed = tuple(allowed_object_links)
-        env = float(margin if env_margin is None else env_margin)
-        sup, obj = self._certified(allowed, env)
+        margin = float(margin)
+        table = margin if support_margin is None else float(support_margin)
+        sup, obj = self._certified(allowed, margin, table)
         return bool(
-            (not sup and self.support_collisions(env, first=True))
-            or (not obj and self.object_collisions(allowed, env, first=True))
+            (not sup and self.support_collisions(table, first=True))
+            or (not obj and self.object_collisions(allowed, margin, first=True))
             or self.self_collisions(margin, first=True, pairs=pairs)
         )
 
-    def _certified(self, allowed: tuple[str, ...], margin: float) -> tuple[bool, bool]:
+    def _certified(self, allowed: tuple[str, ...], margin: float, support_margin: float | None = None) -> tuple[bool, bool]:
         """(support, object): True when every link's bounding sphere is farther than its
         threshold (plus CERTIFY_EPS_M) from the support box (its largest per-axis gap), or from
         the object (the gap to its bounding box, else the lower bound of its signed-distance
@@ -740,7 +741,8 @@ class World:
         if not sup:  # the largest per-axis gap to the box is at most the distance to it
             c, h = self._support_box
             gap = (np.abs(centre - c) - h).max(axis=1)
-            sup = bool(np.all(gap - self._col_radius >= margin + CERTIFY_EPS_M))
+            table = margin if support_margin is None else support_margin
+            sup = bool(np.all(gap - self._col_radius >= table + CERTIFY_EPS_M))
         if self.object_id is None:
             return sup, True
         key = (allowed, margin)
