@@ -360,24 +360,32 @@ def _columns(rows: list[dict[str, Any]]) -> tuple[bool, bool, bool]:
     )
 
 
+#: the summary tables' columns: (Markdown header, LaTeX header or None for Markdown only, the
+#: stage that must have run for the column to show (index into _columns) or None, cell text)
+_TABLE_COLUMNS = (
+    ("trials", "Trials", None, lambda r: str(r["trials"])),
+    ("crashed", None, None, lambda r: str(r["crashed"])),
+    ("FC %", "FC (\\%)", None, lambda r: _fmt(r["fc_pct"])),
+    ("IK % of FC", "IK (\\%)", 0, lambda r: _fmt(r["ik_pct"])),
+    ("path % of IK", "Path (\\%)", 1, lambda r: _fmt(r["path_pct"])),
+    ("lift % of path", "Lift (\\%)", 2, lambda r: _fmt(r["lift_pct"])),
+    ("quality (mean)", "$Q$ (mean)", None, lambda r: _fmt(r["quality_mean"], 4)),
+    ("contacts ms (mean)", "$t_\\mathrm{contacts}$ (ms)", None, lambda r: _fmt(r["t_contacts_ms_mean"])),
+    ("IK ms (median)", "$t_\\mathrm{IK}$ (ms)", 0, lambda r: _fmt(r["t_ik_ms_median"])),
+    ("planning ms (median)", "$t_\\mathrm{plan}$ (ms)", 1, lambda r: _fmt(r["t_planning_ms_median"])),
+    ("total ms (mean)", "$t_\\mathrm{total}$ (ms)", None, lambda r: _fmt(r["t_total_ms_mean"])),
+)
+
+
+def _table_columns(stages: tuple[bool, bool, bool], tex: bool) -> list[tuple[str, Any]]:
+    """(header, cell) of the columns to show, given which stages ran."""
+    return [((th if tex else mh), cell) for mh, th, need, cell in _TABLE_COLUMNS
+            if (need is None or stages[need]) and (th is not None or not tex)]
+
+
 def _md_table(rows: list[dict[str, Any]], stages: tuple[bool, bool, bool]) -> str:
-    ik, plan, lift = stages
-    cols = [
-        ("object", True, lambda r: r["object"] if r["object"] != ALL else f"**{ALL}**"),
-        ("variant", True, lambda r: r["variant"]),
-        ("trials", True, lambda r: str(r["trials"])),
-        ("crashed", True, lambda r: str(r["crashed"])),
-        ("FC %", True, lambda r: _fmt(r["fc_pct"])),
-        ("IK % of FC", ik, lambda r: _fmt(r["ik_pct"])),
-        ("path % of IK", plan, lambda r: _fmt(r["path_pct"])),
-        ("lift % of path", lift, lambda r: _fmt(r["lift_pct"])),
-        ("quality (mean)", True, lambda r: _fmt(r["quality_mean"], 4)),
-        ("contacts ms (mean)", True, lambda r: _fmt(r["t_contacts_ms_mean"])),
-        ("IK ms (median)", ik, lambda r: _fmt(r["t_ik_ms_median"])),
-        ("planning ms (median)", plan, lambda r: _fmt(r["t_planning_ms_median"])),
-        ("total ms (mean)", True, lambda r: _fmt(r["t_total_ms_mean"])),
-    ]
-    cols = [(h, f) for h, on, f in cols if on]
+    cols = [("object", lambda r: r["object"] if r["object"] != ALL else f"**{ALL}**"), ("variant", lambda r: r["variant"])]
+    cols += _table_columns(stages, tex=False)
     lines = ["| " + " | ".join(h for h, _ in cols) + " |", "|" + "|".join("---" if i < 2 else "---:" for i in range(len(cols))) + "|"]
     for r in rows:
         lines.append("| " + " | ".join((f(r) or "–") for _, f in cols) + " |")
@@ -391,20 +399,7 @@ def _tex(s: str) -> str:
 
 
 def _tex_table(rows: list[dict[str, Any]], caption: str, label: str, first: str, stages: tuple[bool, bool, bool]) -> str:
-    ik, plan, lift = stages
-    cols = [
-        ("Trials", True, lambda r: str(r["trials"])),
-        ("FC (\\%)", True, lambda r: _fmt(r["fc_pct"])),
-        ("IK (\\%)", ik, lambda r: _fmt(r["ik_pct"])),
-        ("Path (\\%)", plan, lambda r: _fmt(r["path_pct"])),
-        ("Lift (\\%)", lift, lambda r: _fmt(r["lift_pct"])),
-        ("$Q$ (mean)", True, lambda r: _fmt(r["quality_mean"], 4)),
-        ("$t_\\mathrm{contacts}$ (ms)", True, lambda r: _fmt(r["t_contacts_ms_mean"])),
-        ("$t_\\mathrm{IK}$ (ms)", ik, lambda r: _fmt(r["t_ik_ms_median"])),
-        ("$t_\\mathrm{plan}$ (ms)", plan, lambda r: _fmt(r["t_planning_ms_median"])),
-        ("$t_\\mathrm{total}$ (ms)", True, lambda r: _fmt(r["t_total_ms_mean"])),
-    ]
-    cols = [(h, f) for h, on, f in cols if on]
+    cols = _table_columns(stages, tex=True)
     out = ["\\begin{table}[t]", "\\centering", f"\\caption{{{caption}}}", f"\\label{{{label}}}",
            "\\begin{tabular}{l" + "r" * len(cols) + "}", "\\toprule", " & ".join([first] + [h for h, _ in cols]) + " \\\\", "\\midrule"]
     for r in rows:
