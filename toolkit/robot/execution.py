@@ -132,7 +132,7 @@ class ExecutionConfig(BaseModel):
         "finger_torque_nm (holding_torque); the search moves on to the next candidate",
     )
     screen_max_skips: int = Field(
-        10, ge=0, description="after this many skipped candidates the screen is off: the next IK solution is planned "
+        5, ge=0, description="after this many skipped candidates the screen is off: the next IK solution is planned "
         "and executed (its verdict is the physical one)",
     )
     close_s: float = Field(0.4, gt=0, description="finger targets ramp past the contacts over this time")
