@@ -485,3 +485,17 @@ def test_report_tables_show_the_stages_that_ran():
         data = next(line for line in tex.splitlines() if line.startswith("v &"))
         assert header.count("&") == data.count("&") == 7 + len(heads)
         assert ("Path" in header) == bool(heads) and ("Lift" in header) == ("lift % of path" in heads)
+
+
+def test_report_is_titled_with_the_experiment_name(tmp_path):
+    """An output folder named otherwise (output:) still titles the report and tables with the
+    experiment's name: config.resolved.yaml's, else the folder's."""
+    from toolkit.report import experiment_name
+
+    out = tmp_path / "somewhere"
+    out.mkdir()
+    assert experiment_name(out) == "somewhere"
+    (out / "config.resolved.yaml").write_text("name: ablation\nobjects: []\n")
+    assert experiment_name(out) == "ablation"
+    (out / "config.resolved.yaml").write_text(": : not yaml [")
+    assert experiment_name(out) == "somewhere"

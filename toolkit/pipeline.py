@@ -194,8 +194,8 @@ def run_query(
     record: bool = False,
 ) -> GraspResult:
     """One bimanual grasp query (Algorithm 1 with Algorithm 3's downstream checks).
-    ``record``: render frames of the execution (``result.frames``) and keep the robot world
-    for pictures (``result.robot``, closed by the caller with ``close_robot()``)."""
+    ``record``: render frames of the execution (``result.frames``) in a world loaded with the
+    robot's visual meshes (the process's shared world, kept for the pictures of the result)."""
     t_start = time.perf_counter()
     pipeline = pipeline or resolve_pipeline()
     stages = stages_upto(stages) if isinstance(stages, str) else tuple(stages)

@@ -438,7 +438,8 @@ def write_tables_tex(rows: list[dict[str, Any]], path: Path, name: str) -> Path:
     return path
 
 
-def write_report_md(trials: list[Trial], rows: list[dict[str, Any]], pngs: dict[str, Path | None], folder: Path) -> Path:
+def write_report_md(trials: list[Trial], rows: list[dict[str, Any]], pngs: dict[str, Path | None], folder: Path,
+                    name: str | None = None) -> Path:
     variants = _ordered(t.variant for t in trials)
     objects = _ordered(t.object for t in trials)
     per = {}
@@ -451,7 +452,7 @@ def write_report_md(trials: list[Trial], rows: list[dict[str, Any]], pngs: dict[
     ran = ["contact search"] + (["whole-system IK"] if ik else []) + (["motion planning"] if plan else []) + (
         ["execution in physics"] if lift else [])
     lines = [
-        f"# Experiment `{folder.name}`",
+        f"# Experiment `{name or folder.name}`",
         "",
         f"From `trials.csv`: {len(trials)} trials = {len(objects)} objects x {len(variants)} variants x "
         + (f"{n_lo} trials" if n_lo == n_hi else f"{n_lo}-{n_hi} trials (the run is not complete)")
@@ -538,5 +539,18 @@ def write_report(folder: str | Path, objects: list[str] | None = None, variants:
     }
     if pngs["ik_times"] is None and (folder / "ik_times.png").exists():
         (folder / "ik_times.png").unlink()  # a stale picture of an earlier run
-    write_tables_tex(rows, folder / "tables.tex", folder.name)
-    return write_report_md(trials, rows, pngs, folder)
+    name = experiment_name(folder)
+    write_tables_tex(rows, folder / "tables.tex", name)
+    return write_report_md(trials, rows, pngs, folder, name)
+
+
+def experiment_name(folder: Path) -> str:
+    """The experiment's ``name:`` from ``folder/config.resolved.yaml``, else the folder's name
+    (the output folder may be named otherwise, with ``output:``)."""
+    import yaml
+
+    try:
+        name = yaml.safe_load((folder / "config.resolved.yaml").read_text()).get("name")
+    except (OSError, AttributeError, yaml.YAMLError):
+        name = None
+    return str(name) if name else folder.name
