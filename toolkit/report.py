@@ -187,29 +187,38 @@ def _colors(n: int) -> list:
 
 
 def plot_funnel(trials: list[Trial], path: Path) -> Path:
-    """Per object (and all objects): % of trials with a force-closure grasp (light) and with
-    force closure and IK (solid), one bar per variant."""
+    """Per object (and all objects): % of trials with a force-closure grasp (light), with IK
+    solved too (solid) and, when those stages ran, with a path (hatched) and a lift that held
+    (cross-hatched, black), one bar per variant; each level is drawn over the one before."""
     from matplotlib.patches import Patch
 
     variants = _ordered(t.variant for t in trials)
     objects = _ordered(t.object for t in trials) + [ALL]
     any_ik = any(t.ik_ran for t in trials)
+    any_path = any(t.times.get("planning", 0.0) > 0 for t in trials)
+    any_lift = any(t.lifted is not None for t in trials)
     cols = _colors(len(variants))
     n_v = len(variants)
     fig = _figure(min(max(7.0, 2.5 + 0.17 * len(objects) * (n_v + 1)), 16.0), 4.8)
     ax = fig.add_subplot()
     width = 0.8 / n_v
     for j, v in enumerate(variants):
-        fcp, ikp = [], []
+        fcp, ikp, pathp, liftp = [], [], [], []
         for o in objects:
             g = [t for t in trials if t.variant == v and (o == ALL or t.object == o)]
             n = len(g) or 1
             fcp.append(100.0 * sum(t.fc for t in g) / n)
             ikp.append(100.0 * sum(t.fc and bool(t.ik_success) for t in g) / n)
+            pathp.append(100.0 * sum(t.fc and bool(t.ik_success) and t.path_length is not None for t in g) / n)
+            liftp.append(100.0 * sum(t.path_length is not None and bool(t.lifted) for t in g) / n)
         xs = [i + (j - (n_v - 1) / 2) * width for i in range(len(objects))]
         ax.bar(xs, fcp, width * 0.92, color=cols[j], alpha=0.35, edgecolor=cols[j], linewidth=0.8)
         if any_ik:
             ax.bar(xs, ikp, width * 0.92, color=cols[j])
+        if any_path:
+            ax.bar(xs, pathp, width * 0.92, color=cols[j], hatch="///", edgecolor="white", linewidth=0.0)
+        if any_lift:
+            ax.bar(xs, liftp, width * 0.92, facecolor="none", hatch="xx", edgecolor="black", linewidth=0.6)
     ax.set_xticks(range(len(objects)))
     ax.set_xticklabels(objects, rotation=30, ha="right")
     for lab in ax.get_xticklabels():
@@ -224,6 +233,10 @@ def plot_funnel(trials: list[Trial], path: Path) -> Path:
     handles += [Patch(facecolor="0.5", alpha=0.35, label="light: force closure")]
     if any_ik:
         handles += [Patch(facecolor="0.3", label="solid: force closure\n+ IK solved")]
+    if any_path:
+        handles += [Patch(facecolor="0.3", hatch="///", edgecolor="white", label="hatched: + path")]
+    if any_lift:
+        handles += [Patch(facecolor="none", hatch="xx", edgecolor="black", label="cross-hatched: + lifted")]
     fig.legend(handles=handles, loc="outside right upper", title="variant", fontsize=8, title_fontsize=9)
     fig.savefig(path)
     return path
