@@ -178,7 +178,8 @@ def test_holding_torque_grows_with_the_weight_and_falls_with_friction(world, pla
 def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
     """Before planning, an IK solution whose fingertips cannot carry the weight with the rated
     torque is skipped (at most screen_max_skips times); the one needing the least torque is kept
-    for the end of the search.  The rugby ball's own mass passes; 40 kg does not."""
+    for the end of the search, which plans and executes it once unless a grasp was executed.
+    The rugby ball's own mass passes; 40 kg does not."""
     import dataclasses
 
     from toolkit.pipeline import resolve_pipeline
@@ -202,6 +203,14 @@ def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
     assert tau == pytest.approx(40.0 / obj.mass_kg * light.holding_torque(q), rel=1e-3)
     assert grasp is res.grasp and kept is out
     assert "2 IK solution(s) skipped" in result.notes["holding"]
+    # the end of a search with nothing executed: the kept solution is planned and executed once
+    ran = []
+    heavy.plan_and_execute = lambda o, r, t, p: ran.append(o) or False
+    assert heavy.try_fallback(result, None, None) is res.grasp
+    assert ran == [out] and result.ik["q"] == [float(v) for v in q] and heavy.fallback is None
+    assert heavy.try_fallback(result, None, None) is None and len(ran) == 1
+    heavy.fallback, heavy.stop = (tau, grasp, kept), True  # something was executed: nothing to do
+    assert heavy.try_fallback(result, None, None) is None and len(ran) == 1
     off = RobotStages(dataclasses.replace(obj, mass_kg=40.0), resolve_pipeline({"execution": {"screen_holding": False}}),
                       default_description(), stages)
     assert not off.skip_unheld(res.grasp, out, result)
