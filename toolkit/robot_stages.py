@@ -96,8 +96,8 @@ class RobotStages:
             self.exec_config = ExecutionConfig(**pipeline.execution)
         self.stop = False  # set once a grasp was executed: the search ends with that verdict
         self.unheld = 0  # IK solutions skipped because the fingers cannot carry the weight there
-        self.least_torque = np.inf  # of those, the least holding torque (N m)
         self._exec_robot = None
+        self._held: tuple[bytes, float] | None = None  # the last holding_torque: (q's bytes, N m)
         self.fallback = None  # (holding torque, grasp, IKOutcome) of the best skipped solution
         self.frames: list = []
         self.order = IKWorld.create(self.world, self.model, self.kin)
@@ -289,21 +289,26 @@ class RobotStages:
         self.unheld += 1
         if self.fallback is None or tau < self.fallback[0]:
             self.fallback = (tau, grasp, out)
-        self.least_torque = min(self.least_torque, tau)
         result.notes["holding"] = (
             f"{self.unheld} IK solution(s) skipped: the fingertips cannot carry {self.mass_kg:g} kg with "
-            f"{cfg.finger_torque_nm:g} N m per finger joint (least needed {self.least_torque:.2f} N m)"
+            f"{cfg.finger_torque_nm:g} N m per finger joint (least needed {self.fallback[0]:.2f} N m)"
         )
         return True
 
     def holding_torque(self, q_model: np.ndarray) -> float:
         """:func:`~toolkit.robot.execution.holding_torque` at ``q_model`` for this object's
-        weight and the execution's friction (no least normal force: a necessary condition)."""
+        weight and the execution's friction (no least normal force: a necessary condition).
+        The last answer is kept: the screen and the execution of the same solution ask twice."""
         from .robot.execution import _Robot, holding_torque
 
+        key = np.asarray(q_model, dtype=float).tobytes()
+        if self._held is not None and self._held[0] == key:
+            return self._held[1]
         if self._exec_robot is None:
             self._exec_robot = _Robot.create(self.world)
-        return holding_torque(self._exec_robot, q_model, self.world.object_mesh, self.mass_kg, self.exec_config.mu, 0.0)
+        tau = holding_torque(self._exec_robot, q_model, self.world.object_mesh, self.mass_kg, self.exec_config.mu, 0.0)
+        self._held = (key, tau)
+        return tau
 
     def execute(self, waypoints, result, timings, prog) -> bool:
         """Run the planned grasp in physics once; its verdict ends the search (the lift is the
