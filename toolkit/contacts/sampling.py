@@ -20,8 +20,7 @@ from pydantic import Field
 from ..registry import SAMPLER, StrategyConfig
 from .types import Cloud, SearchContext, SliceSet, Triplets, empty_triplets
 
-BITMAP_MAX = 20_000_000  # ID-space size up to which drawn IDs are kept in a bitmap
-MIN_BATCH, MAX_BATCH = 64, 16_384  # combinations drawn per numpy pass
+MIN_BATCH = 64  # fewest drawn combinations checked per numpy pass
 LENGTH_TABLE_MAX = 250_000  # most pair distances tabulated per slice (else computed per draw)
 
 
@@ -63,6 +62,16 @@ def length_checks(a: np.ndarray, b: np.ndarray, c: np.ndarray, ctx: SearchContex
     return ok, area, q
 
 
+def _decode_ids(ids: np.ndarray, n_pairs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Combination IDs ``t * n_pairs + r`` to (thumb t, finger lo, finger hi), lo < hi, where
+    r enumerates the finger pairs as (0,1), (0,2), (1,2), (0,3) ...: r = hi (hi - 1) / 2 + lo."""
+    t, r = np.divmod(ids, n_pairs)
+    hi = ((1.0 + np.sqrt(1.0 + 8.0 * r)) / 2.0).astype(np.int64)
+    hi -= hi * (hi - 1) // 2 > r  # the float root may round up or down by one
+    hi += (hi + 1) * hi // 2 <= r
+    return t, r - hi * (hi - 1) // 2, hi
+
+
 class _TripletSampler:
     """Shared machinery: Algorithm 2's random draw with IDs, batched in numpy."""
 
@@ -87,49 +96,34 @@ class _TripletSampler:
         or ``max_draws`` combinations were drawn or every combination was seen.
         Returns (idx (m,3) thumb,index,middle, triangle quality Q (m,)) in draw order.
 
-        Draws come in batches sized by the share of draws that passed so far (twice what that
-        rate says the rest needs, at least MIN_BATCH, at most MAX_BATCH): a slice where few
-        combinations pass costs a few numpy passes, not one per 64 draws."""
+        Algorithm 2 draws with an ID per combination and CheckId so that none is drawn twice:
+        that is a prefix of a uniformly random order of the IDs, so the draws are taken at once
+        as ``rng.choice(total, max_draws, replace=False)`` (Floyd's method in numpy: no bitmap,
+        no per-batch dedup) and checked in batches sized by the share that passed so far (twice
+        what that rate says the rest needs, at least MIN_BATCH): a slice where few pass costs a
+        few numpy passes, a slice where most pass stops after the first."""
         nt_, nf = len(st), len(sf)
-        total = nt_ * comb(nf, 2)
-        # CheckId: a bitmap over the ID space (IDs t*nf*nf + lo*nf + hi) while it is small,
-        # else a sorted array of the IDs seen
-        bitmap = np.zeros(nt_ * nf * nf, dtype=bool) if nt_ * nf * nf <= BITMAP_MAX else None
-        seen = np.zeros(0, dtype=np.int64)
-        n_seen = 0
-        out_idx, out_q = [], []
-        n_ok, drawn = 0, 0
+        n_pairs = nf * (nf - 1) // 2
+        total = nt_ * n_pairs
+        n_draw = int(min(total, max_draws))
+        if n_wanted <= 0 or n_draw <= 0:
+            return np.zeros((0, 3), dtype=np.int64), np.zeros(0)
+        ids = rng.choice(total, size=n_draw, replace=False)
         P = cloud.points
         # the side lengths of every (thumb, finger) and (finger, finger) pair, once per slice,
         # when that is cheaper than computing them for the draws
         D_tf = D_ff = None
-        if nt_ * nf + nf * nf <= min(LENGTH_TABLE_MAX, 3 * max_draws):
+        if nt_ * nf + nf * nf <= min(LENGTH_TABLE_MAX, 3 * n_draw):
             Pt, Pf = P[st], P[sf]
             D_tf = np.sqrt(((Pt[:, None, :] - Pf[None, :, :]) ** 2).sum(axis=2))
             D_ff = np.sqrt(((Pf[:, None, :] - Pf[None, :, :]) ** 2).sum(axis=2))
-        while n_ok < n_wanted and drawn < max_draws and n_seen < total:
+        out_idx, out_q = [], []
+        n_ok, drawn = 0, 0
+        while n_ok < n_wanted and drawn < n_draw:
             rate = (n_ok + 1) / (drawn + 1) if drawn else 1.0
-            b = int(min(max(2 * (n_wanted - n_ok) / rate, MIN_BATCH), MAX_BATCH, max_draws - drawn))
-            t = rng.integers(nt_, size=b)
-            f1 = rng.integers(nf, size=b)
-            f2 = rng.integers(nf, size=b)
-            valid = f1 != f2
-            lo, hi = np.minimum(f1, f2), np.maximum(f1, f2)
-            ids = (t.astype(np.int64) * nf + lo) * nf + hi
-            # first occurrence in this batch, not seen before
-            _, first = np.unique(ids, return_index=True)
-            keep = np.zeros(b, dtype=bool)
-            keep[first] = True
-            keep &= valid
-            if bitmap is not None:
-                keep &= ~bitmap[ids]
-                bitmap[ids[keep]] = True
-            else:
-                keep &= ~np.isin(ids, seen)
-                seen = np.union1d(seen, ids[keep])
-            n_seen += int(keep.sum())
-            drawn += int(valid.sum())
-            t, lo, hi = t[keep], lo[keep], hi[keep]
+            b = int(min(max(2 * (n_wanted - n_ok) / rate, MIN_BATCH), n_draw - drawn))
+            t, lo, hi = _decode_ids(ids[drawn : drawn + b], n_pairs)
+            drawn += b
             it, ia, ib = st[t], sf[lo], sf[hi]
             if D_tf is None:
                 ok, _, q, d = triangle_checks(P[it], P[ia], P[ib], ctx, self.config.min_quality)
@@ -144,13 +138,10 @@ class _TripletSampler:
             it, ia, ib, q = it[ok], ia[ok], ib[ok], q[ok]
             swap = d_tb[ok] < d_ta[ok]  # the index is the finger nearer the thumb
             ii, im = np.where(swap, ib, ia), np.where(swap, ia, ib)
-            take = slice(0, max(n_wanted - n_ok, 0))
-            it, ii, im, q = it[take], ii[take], im[take], q[take]
-            out_idx.append(np.stack([it, ii, im], axis=1))
-            out_q.append(q)
-            n_ok += len(it)
-        if not out_idx:
-            return np.zeros((0, 3), dtype=np.int64), np.zeros(0)
+            take = slice(0, n_wanted - n_ok)
+            out_idx.append(np.stack([it[take], ii[take], im[take]], axis=1))
+            out_q.append(q[take])
+            n_ok += len(out_q[-1])
         return np.concatenate(out_idx).astype(np.int64), np.concatenate(out_q)
 
     def n_target(self, st, sf) -> int:

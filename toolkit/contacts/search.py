@@ -113,8 +113,11 @@ def candidate_grasps(
         cache: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
 
     for i, j in level_pairs:
-        tr, tl = right[i], left[j]
-        if len(tr) == 0 or len(tl) == 0:
+        tr = right[i]
+        if len(tr) == 0:  # (the lists may sample a level when it is first asked for: the left
+            continue  # level of a pair whose right one is empty is not asked for)
+        tl = left[j]
+        if len(tl) == 0:
             continue
         if fast:
             t0 = time.perf_counter()
