@@ -175,6 +175,38 @@ def test_holding_torque_grows_with_the_weight_and_falls_with_friction(world, pla
     assert holding_torque(robot, q, mesh, obj.mass_kg, 0.4, 0.0) <= ExecutionConfig().finger_torque_nm
 
 
+def test_fingers_that_cannot_push_into_the_surface_hold_their_angles(world, planned):
+    """plan_grip: a finger whose best joint moves its pad more than push_max_angle_deg away from
+    the inward normal gets no squeeze offset and every joint at the rated torque (a post); the
+    others push with one joint.  At 90 deg every finger pushes, as the angle test never fails."""
+    from toolkit.robot.description import FINGERS, SIDES
+    from toolkit.robot.execution import contact_jacobians, inward_normals, pad_normals, plan_grip
+
+    obj, res = planned
+    robot = _Robot.create(world)
+    q = np.array(res.ik["q"])
+    pts, pad = pad_normals(robot, q)
+    inward = inward_normals(world.object_mesh, pts, pad)
+    angles = []
+    for J, u in zip(contact_jacobians(robot, q), inward):
+        cos = np.abs(J.T @ u) / np.maximum(np.linalg.norm(J, axis=0), 1e-12)
+        angles.append(float(np.degrees(np.arccos(min(1.0, cos[np.argmax(np.abs(J.T @ u))])))))
+    base = np.full(world.model.n, 5.0)
+    com = np.asarray(world.object_mesh.center_mass)
+    cut = float(np.median(angles))
+    for limit_deg in (cut, 90.0):
+        cfg = ExecutionConfig(push_max_angle_deg=limit_deg)
+        grip = plan_grip(robot, cfg, q, world.object_mesh, com, obj.mass_kg, base)
+        for i, key in enumerate((s, f) for s in SIDES for f in FINGERS):
+            idx = robot.finger[key]
+            pushing = np.flatnonzero(grip.offset[idx])
+            if angles[i] > limit_deg:
+                assert len(pushing) == 0 and np.all(grip.force_limit[idx] == cfg.finger_torque_nm), (key, angles[i])
+            else:
+                assert len(pushing) == 1 and abs(grip.offset[idx][pushing[0]]) == cfg.squeeze_rad, (key, angles[i])
+    assert min(angles) <= cut < max(angles)  # both kinds occur at the cut
+
+
 def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
     """Before planning, an IK solution whose fingertips cannot carry the weight with the rated
     torque is skipped (at most screen_max_skips times); the one needing the least torque is kept

@@ -127,6 +127,13 @@ class ExecutionConfig(BaseModel):
     )
     push_margin: float = Field(1.5, ge=1, description="the pushing joint's torque limit is the planned torque times this")
     squeeze_rad: float = Field(0.3, gt=0, le=1.5, description="finger targets this far past the contact")
+    # Measured on the 12 planned grasps of the rugby ball, football and bunny (seeds 0-3): 12 held
+    # with 60 deg, 11 with 45 or 75, 10 with 90 (every finger pushes, as before).  At those grasps
+    # the thumbs' best joints move their pads 67-84 deg away from the normal.
+    push_max_angle_deg: float = Field(
+        60.0, gt=0, le=90, description="a finger whose best pushing joint moves its pad further than this from the "
+        "inward normal pushes with no joint: it holds every angle with finger_torque_nm (90: every finger pushes)",
+    )
     screen_holding: bool = Field(
         True, description="before planning, skip IK solutions at which the fingertips cannot carry the weight with "
         "finger_torque_nm (holding_torque); the search moves on to the next candidate",
@@ -505,21 +512,29 @@ def plan_grip(robot: _Robot, cfg: ExecutionConfig, q_grasp: np.ndarray, mesh, co
     ``squeeze_rad`` past the contact — and the finger's other joints hold their angles stiffly
     (``finger_torque_nm``): the finger works like a one-joint gripper jaw, which stays put when a
     contact slips (a finger whose every joint is force-limited swings away as soon as it loses
-    its contact).  When even the chosen forces need more than ``finger_torque_nm`` somewhere,
+    its contact).  A finger none of whose joints moves its pad within ``push_max_angle_deg`` of
+    the normal (a thumb pressing along its own length) does not push at all: its force-limited
+    joint would let the pad yield sideways, along the surface, where the finger has to carry
+    the weight by friction; it holds all its angles, a post the other fingers squeeze against.  When even the chosen forces need more than ``finger_torque_nm`` somewhere,
     everything is scaled down together (``scale`` < 1): the grip is weaker than planned."""
     pts, pad = pad_normals(robot, q_grasp)
     inward = inward_normals(mesh, pts, pad) if mesh is not None else pad
     jac = contact_jacobians(robot, q_grasp)
     levers = [J.T @ u for J, u in zip(jac, inward)]  # (4,) per finger: pad speed into the surface per joint rate
     push = [int(np.argmax(np.abs(lv))) for lv in levers]
+    # a finger whose best joint moves its pad more sideways than into the surface has no pushing
+    # joint: force-limiting it would make the finger yield along the surface, where it has to
+    # carry the weight; it holds every angle stiffly instead, a post the others squeeze against
+    cos_max = np.cos(np.radians(cfg.push_max_angle_deg))
+    pushes = [abs(lv[j]) >= cos_max * np.linalg.norm(J[:, j]) for lv, j, J in zip(levers, push, jac)]
 
     def push_torques(forces: np.ndarray) -> np.ndarray:
         # what the planned normal force needs of the pushing joint, or what the whole planned force
         # (friction included: loaded by the weight) needs when that is more; times the margin
         normal = np.maximum(np.einsum("ij,ij->i", forces, inward), 0.0)
         return np.array([
-            cfg.push_margin * max(n * abs(lv[j]), np.sign(lv[j]) * float(J[:, j] @ f))
-            for n, lv, j, J, f in zip(normal, levers, push, jac, forces)
+            cfg.push_margin * max(n * abs(lv[j]), np.sign(lv[j]) * float(J[:, j] @ f)) if on else 0.0
+            for n, lv, j, J, f, on in zip(normal, levers, push, jac, forces, pushes)
         ])
 
     def needed(forces: np.ndarray) -> float:
@@ -561,6 +576,8 @@ def plan_grip(robot: _Robot, cfg: ExecutionConfig, q_grasp: np.ndarray, mesh, co
     for i, key in enumerate((s, f) for s in SIDES for f in FINGERS):
         idx = robot.finger[key]
         limit[idx] = cfg.finger_torque_nm
+        if not pushes[i]:
+            continue
         j = idx[push[i]]
         offset[j] = np.sign(levers[i][push[i]]) * cfg.squeeze_rad
         limit[j] = max(torques[i], 1e-3)
