@@ -128,3 +128,27 @@ def test_residual_jacobian_matches_finite_differences(setup):
             e[j] = h
             num[:, j] = (pb.residual(x + e, jac=False)[0][:18] - pb.residual(x - e, jac=False)[0][:18]) / (2 * h)
         assert np.abs(J[:18] - num).max() < 1e-6
+
+
+def test_search_skips_the_neighbours_of_triplets_whose_ik_failed():
+    """RobotStages.excluded: a triplet is skipped when it failed, and, with a positive
+    exclusion radius, when each of its contacts lies within the radius of the same finger's
+    contact in a failed triplet; farther triplets, and with radius 0 the neighbours, are kept."""
+    from types import SimpleNamespace
+
+    from toolkit.contacts.types import Triplets
+    from toolkit.robot_stages import RobotStages
+
+    pts = np.array([[0.0, 0, 0], [0.05, 0, 0], [0.1, 0, 0],  # the failed triplet
+                    [0.0, 0.01, 0], [0.05, 0.01, 0], [0.1, 0.01, 0],  # 1 cm beside it
+                    [0.0, 0.06, 0]])  # a thumb 6 cm away
+    trip = Triplets("right", 0, np.array([[0, 1, 2], [3, 4, 5], [6, 4, 5], [3, 4, 0]]), np.zeros(4))
+
+    def stages(radius):
+        st = SimpleNamespace(_failed={"right": {(0, 1, 2)}, "left": set()}, _masks={}, exclusion_radius_m=radius,
+                             _failed_pts={"right": [pts[[0, 1, 2]].ravel()], "left": []})
+        return lambda t, points=None: RobotStages.excluded(st, t, points)
+
+    assert stages(0.02)(trip, pts).tolist() == [True, True, False, False]  # the last: a finger on the wrong role
+    assert stages(0.0)(trip, pts).tolist() == [True, False, False, False]
+    assert stages(0.02)(trip).tolist() == [True, False, False, False]  # no points: exact matches only

@@ -41,6 +41,14 @@ class SearchConfig(BaseModel):
         "pairing",
         description="within a block of ~4000 pairs: the pairing's order (paper), or the highest Q1 bound first",
     )
+    # Measured on 44 catalog queries (11 objects x 4 seeds, stages up to IK): with 0.03 IK was
+    # found for 36 against 35 with 0, and the duck's solved queries took 4-9 IK calls against
+    # 11-36 (a triplet's neighbours usually fail the same way: the arm or the palm cannot get there)
+    ik_exclusion_radius_m: float = Field(
+        0.03, ge=0.0, le=0.2,
+        description="after a hand's IK fails for a triplet, skip the triplets whose contacts are all within this "
+        "of it (0: only that triplet)",
+    )
 
 
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -273,7 +281,7 @@ def run_query(
                 cloud, trip["right"], trip["left"], order, metric, axis, sc, deadline,
                 pipeline.search.max_pairs_per_axis, pipeline.search.max_hulls_per_axis,
                 best_bound_first=pipeline.search.order == "best_bound",
-                exclude=robot.excluded if robot is not None else None,
+                exclude=(lambda t: robot.excluded(t, cloud.points)) if robot is not None else None,
             )
             if result.trace is None or result.grasp is None:
                 result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)

@@ -123,6 +123,8 @@ class RobotStages:
 
             self.motion = GraspMotion(self.world, self.model, self.kin, self.order, self.planner)
         self._failed: dict[str, set] = {s: set() for s in SIDES}  # cloud-index triplets whose IK failed
+        self._failed_pts: dict[str, list] = {s: [] for s in SIDES}  # their contact points (9,)
+        self.exclusion_radius_m = float(pipeline.search.ik_exclusion_radius_m)
         self._masks: dict[int, tuple[int, object, np.ndarray]] = {}
 
     @classmethod
@@ -192,11 +194,14 @@ class RobotStages:
         self.side_cache[key] = out
         if not out.success:
             self._failed[side].add(key[1])
+            self._failed_pts[side].append(np.asarray(grasp.points[3 * k : 3 * k + 3], float).ravel())
         return out, False
 
-    def excluded(self, triplets) -> np.ndarray:
+    def excluded(self, triplets, points: np.ndarray | None = None) -> np.ndarray:
         """Bool mask of the rows of ``triplets`` (one hand, one level) whose IK already failed:
-        the search skips every pair they are in."""
+        the search skips every pair they are in.  With the cloud's ``points`` and a positive
+        ``search.ik_exclusion_radius_m``, so are the triplets each of whose three contacts lies
+        within that radius of the same finger's contact in a failed triplet."""
         failed = self._failed[triplets.side]
         hit = self._masks.get(id(triplets))
         if hit is not None and hit[0] == len(failed) and hit[1] is triplets:
@@ -204,6 +209,12 @@ class RobotStages:
         mask = np.zeros(len(triplets), dtype=bool)
         if failed:
             mask = np.fromiter((tuple(int(i) for i in row) in failed for row in triplets.idx), bool, len(triplets))
+            r = self.exclusion_radius_m
+            if r > 0 and points is not None and len(triplets):
+                T = points[triplets.idx].reshape(len(triplets), 3, 3)  # (m, finger, xyz)
+                F = np.array(self._failed_pts[triplets.side]).reshape(-1, 3, 3)
+                d = np.linalg.norm(T[:, None] - F[None], axis=3).max(axis=2)  # (m, failed)
+                mask |= (d <= r).any(axis=1)
         self._masks[id(triplets)] = (len(failed), triplets, mask)
         return mask
 
