@@ -42,7 +42,7 @@ class SearchConfig(BaseModel):
         description="within a block of ~4000 pairs: the pairing's order (paper), or the highest Q1 bound first",
     )
     # Measured on 44 catalog queries (11 objects x 4 seeds, stages up to IK): with 0.03 IK was
-    # found for 36 against 35 with 0, and the duck's solved queries took 4-9 IK calls against
+    # found for 36 against 35 with 0, and the duck's solved queries took 5-9 IK calls against
     # 11-36 (a triplet's neighbours usually fail the same way: the arm or the palm cannot get there)
     ik_exclusion_radius_m: float = Field(
         0.03, ge=0.0, le=0.2,

@@ -515,8 +515,9 @@ def plan_grip(robot: _Robot, cfg: ExecutionConfig, q_grasp: np.ndarray, mesh, co
     its contact).  A finger none of whose joints moves its pad within ``push_max_angle_deg`` of
     the normal (a thumb pressing along its own length) does not push at all: its force-limited
     joint would let the pad yield sideways, along the surface, where the finger has to carry
-    the weight by friction; it holds all its angles, a post the other fingers squeeze against.  When even the chosen forces need more than ``finger_torque_nm`` somewhere,
-    everything is scaled down together (``scale`` < 1): the grip is weaker than planned."""
+    the weight by friction; it holds all its angles, a post the other fingers squeeze against.
+    When even the chosen forces need more than ``finger_torque_nm`` somewhere, everything is
+    scaled down together (``scale`` < 1): the grip is weaker than planned."""
     pts, pad = pad_normals(robot, q_grasp)
     inward = inward_normals(mesh, pts, pad) if mesh is not None else pad
     jac = contact_jacobians(robot, q_grasp)
