@@ -152,3 +152,28 @@ def test_search_skips_the_neighbours_of_triplets_whose_ik_failed():
     assert stages(0.02)(trip, pts).tolist() == [True, True, False, False]  # the last: a finger on the wrong role
     assert stages(0.0)(trip, pts).tolist() == [True, False, False, False]
     assert stages(0.02)(trip).tolist() == [True, False, False, False]  # no points: exact matches only
+
+
+def test_a_new_search_pass_keeps_failed_triplets_but_not_their_neighbourhoods():
+    """RobotStages.new_pass (the looser sampler's pass): exact failures stay excluded, the
+    triplets next to them are offered again; cross_slice's relaxed() is that looser sampler."""
+    from types import SimpleNamespace
+
+    from toolkit.contacts.types import Triplets
+    from toolkit.registry import SAMPLER
+    from toolkit.robot_stages import RobotStages
+
+    pts = np.array([[0.0, 0, 0], [0.05, 0, 0], [0.1, 0, 0], [0.0, 0.01, 0], [0.05, 0.01, 0], [0.1, 0.01, 0]])
+    trip = Triplets("right", 0, np.array([[0, 1, 2], [3, 4, 5]]), np.zeros(2))
+    st = SimpleNamespace(_failed={"right": {(0, 1, 2)}, "left": set()}, _masks={}, exclusion_radius_m=0.02,
+                         _failed_pts={"right": [pts[[0, 1, 2]].ravel()], "left": []})
+    assert RobotStages.excluded(st, trip, pts).tolist() == [True, True]
+    RobotStages.new_pass(st)
+    assert RobotStages.excluded(st, trip, pts).tolist() == [True, False]
+
+    strict = SAMPLER.build({"name": "cross_slice", "min_axial_normal": 0.4, "relaxed_min_axial_normal": 0.0})
+    loose = strict.relaxed()
+    assert loose.config.min_axial_normal == 0.0 and loose.relaxed() is None
+    assert loose.config.nmax == strict.config.nmax
+    assert SAMPLER.build({"name": "cross_slice", "relaxed_min_axial_normal": None}).relaxed() is None
+    assert SAMPLER.build({"name": "cross_slice", "min_axial_normal": -1.0}).relaxed() is None

@@ -245,6 +245,10 @@ def run_query(
     approach = pipeline.build("approach")
     slicer = pipeline.build("slicer")
     sampler = pipeline.build("sampler")
+    # with robot stages, a sampler that prefers some triplets (cross_slice: the end caps) may
+    # offer a looser copy, searched when its own candidates found no grasp the robot can take
+    relaxed = getattr(sampler, "relaxed", lambda: None)() if robot is not None else None
+    passes = [sampler] + ([relaxed] if relaxed is not None else [])
     pairing = pipeline.build("pairing")
     metric = pipeline.build("metric")
 
@@ -255,61 +259,66 @@ def run_query(
 
     sc = SearchCounts()
     deadline = t_start + pipeline.search.time_budget_s
-    n_candidates = 0
     goal = FAIL_ORDER.index(_last_fail_stage(stages))
     try:
-        for axis in ap.axes:
-            if result.approach_axis is None:
-                result.approach_axis = axis
-            t = time.perf_counter()
-            sets = slicer.compute(cloud, axis, ap.origin, ctx)
-            timings.slicing += (time.perf_counter() - t) * 1e3
-            nonempty = {s: [x for x in sets[s].slices if len(x.indices) > 0] for s in sets}
-            counts["slices_right"] += len(nonempty["right"])
-            counts["slices_left"] += len(nonempty["left"])
-            if not nonempty["right"] or not nonempty["left"]:
-                continue
-            prog.passed("slicing")
-            r_dir = ctx.robot_direction(ap.origin, axis)
-            trip = {
-                s: LazyTriplets(lambda k, s=s: sampler.sample_slice(cloud, sets[s], k, r_dir, ctx, rng_sampler), len(sets[s].slices))
-                for s in ("right", "left")
-            }
-            order = pairing.order(len(trip["right"]), len(trip["left"]))
-            s_before = sc.search_s
-            gen = candidate_grasps(
-                cloud, trip["right"], trip["left"], order, metric, axis, sc, deadline,
-                pipeline.search.max_pairs_per_axis, pipeline.search.max_hulls_per_axis,
-                best_bound_first=pipeline.search.order == "best_bound",
-                exclude=(lambda t: robot.excluded(t, cloud.points)) if robot is not None else None,
-            )
-            if result.trace is None or result.grasp is None:
-                result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
-            for grasp in gen:
-                prog.passed("force_closure")
-                if result.grasp is None or robot is None:
-                    result.grasp, result.approach_axis = grasp, axis
+        for k, sampler in enumerate(passes):
+            n_candidates = 0  # each pass has the candidate budget
+            if k:
+                robot.new_pass()
+            for axis in ap.axes:
+                if result.approach_axis is None:
+                    result.approach_axis = axis
+                t = time.perf_counter()
+                sets = slicer.compute(cloud, axis, ap.origin, ctx)
+                timings.slicing += (time.perf_counter() - t) * 1e3
+                nonempty = {s: [x for x in sets[s].slices if len(x.indices) > 0] for s in sets}
+                counts["slices_right"] += len(nonempty["right"])
+                counts["slices_left"] += len(nonempty["left"])
+                if not nonempty["right"] or not nonempty["left"]:
+                    continue
+                prog.passed("slicing")
+                r_dir = ctx.robot_direction(ap.origin, axis)
+                trip = {
+                    s: LazyTriplets(lambda k, s=s: sampler.sample_slice(cloud, sets[s], k, r_dir, ctx, rng_sampler), len(sets[s].slices))
+                    for s in ("right", "left")
+                }
+                order = pairing.order(len(trip["right"]), len(trip["left"]))
+                s_before = sc.search_s
+                gen = candidate_grasps(
+                    cloud, trip["right"], trip["left"], order, metric, axis, sc, deadline,
+                    pipeline.search.max_pairs_per_axis, pipeline.search.max_hulls_per_axis,
+                    best_bound_first=pipeline.search.order == "best_bound",
+                    exclude=(lambda t: robot.excluded(t, cloud.points)) if robot is not None else None,
+                )
+                if result.trace is None or result.grasp is None:
                     result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
-                if robot is None:
-                    break
-                ok = robot.try_candidate(grasp, result, timings, counts, prog)
-                n_candidates += 1
-                if ok or robot.stop or n_candidates >= pipeline.search.max_candidates:
-                    if ok or robot.stop:  # report the grasp that was executed, held or not
+                for grasp in gen:
+                    prog.passed("force_closure")
+                    if result.grasp is None or robot is None:
                         result.grasp, result.approach_axis = grasp, axis
                         result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
+                    if robot is None:
+                        break
+                    ok = robot.try_candidate(grasp, result, timings, counts, prog)
+                    n_candidates += 1
+                    if ok or robot.stop or n_candidates >= pipeline.search.max_candidates:
+                        if ok or robot.stop:  # report the grasp that was executed, held or not
+                            result.grasp, result.approach_axis = grasp, axis
+                            result.trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
+                        break
+                t_trip = trip["right"].elapsed_s + trip["left"].elapsed_s
+                timings.triplets += t_trip * 1e3
+                timings.grasp_search += (sc.search_s - s_before) * 1e3
+                nr, nl = trip["right"].n_triplets, trip["left"].n_triplets
+                counts["triplets_right"] += nr
+                counts["triplets_left"] += nl
+                if nr and nl:
+                    prog.passed("triplets")
+                if prog.deepest >= goal or n_candidates >= pipeline.search.max_candidates or (robot is not None and robot.stop):
                     break
-            t_trip = trip["right"].elapsed_s + trip["left"].elapsed_s
-            timings.triplets += t_trip * 1e3
-            timings.grasp_search += (sc.search_s - s_before) * 1e3
-            nr, nl = trip["right"].n_triplets, trip["left"].n_triplets
-            counts["triplets_right"] += nr
-            counts["triplets_left"] += nl
-            if nr and nl:
-                prog.passed("triplets")
-            if prog.deepest >= goal or n_candidates >= pipeline.search.max_candidates or (robot is not None and robot.stop):
-                break
-            if time.perf_counter() > deadline:
+                if time.perf_counter() > deadline:
+                    break
+            if robot is None or prog.deepest >= goal or robot.stop or time.perf_counter() > deadline:
                 break
         if robot is not None and prog.deepest < goal:
             fallback = robot.try_fallback(result, timings, prog)

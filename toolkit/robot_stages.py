@@ -197,6 +197,12 @@ class RobotStages:
             self._failed_pts[side].append(np.asarray(grasp.points[3 * k : 3 * k + 3], float).ravel())
         return out, False
 
+    def new_pass(self) -> None:
+        """A new pass of the search (a looser sampler): the triplets that failed stay excluded,
+        their neighbourhoods no longer (the looser triplets next to them are what it is for)."""
+        self._failed_pts = {s: [] for s in SIDES}
+        self._masks.clear()
+
     def excluded(self, triplets, points: np.ndarray | None = None) -> np.ndarray:
         """Bool mask of the rows of ``triplets`` (one hand, one level) whose IK already failed:
         the search skips every pair they are in.  With the cloud's ``points`` and a positive

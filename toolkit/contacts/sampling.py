@@ -269,14 +269,26 @@ class CrossSliceSampler(_TripletSampler):
         # succeeded for 49% of the triplets whose normals face out along the axis (n . a >
         # 0.75), 28% for 0.43-0.75, 0-2% below 0.1.  The Allegro hand reaches the end cap of
         # an object, pads pressing inward along the axis, far more often than its sides.
-        # 0.4 kept only such triplets, and on the thin pan rim and mask shell none of them was
-        # reachable.  With the search skipping the neighbours of triplets whose IK failed
-        # (search.ik_exclusion_radius_m), IK was found on 44 catalog queries (11 objects x 4
-        # seeds) for 36 with 0.4, 40 with 0.0 and 40 with -1 (no test).
         min_axial_normal: float = Field(
-            0.0, ge=-1.0, le=1.0,
+            0.4, ge=-1.0, le=1.0,
             description="every contact normal . the approach axis out of its end at least this (-1: no test)",
         )
+        # On the thin pan rim and mask shell no end-cap triplet is reachable.  Measured on 44
+        # catalog queries (11 objects x 4 seeds, stages up to IK, 50 candidates, the neighbours
+        # of failed triplets skipped): IK for 36 with 0.4 alone, 40 with 0.0 alone; with 5
+        # candidates (33 queries) 25 with 0.4 alone, 22 with 0.0 alone.  So 0.4 goes first.
+        relaxed_min_axial_normal: float | None = Field(
+            0.0, ge=-1.0, le=1.0,
+            description="with robot stages: when no candidate of min_axial_normal's search was taken, the search runs "
+            "again with this (None: it does not)",
+        )
+
+    def relaxed(self) -> "CrossSliceSampler | None":
+        """The sampler of the search's second pass (``relaxed_min_axial_normal``), or None."""
+        lim = self.config.relaxed_min_axial_normal
+        if lim is None or lim >= self.config.min_axial_normal:
+            return None
+        return CrossSliceSampler(self.config.model_copy(update={"min_axial_normal": lim}))
 
     def pools(self, cloud, slices, level, r_dir):
         m = self.config.normal_margin
