@@ -261,9 +261,9 @@ def run_query(
     deadline = t_start + pipeline.search.time_budget_s
     goal = FAIL_ORDER.index(_last_fail_stage(stages))
     try:
-        for k, sampler in enumerate(passes):
+        for i_pass, sampler in enumerate(passes):
             n_candidates = 0  # each pass has the candidate budget
-            if k:
+            if i_pass:
                 robot.new_pass()
             for axis in ap.axes:
                 if result.approach_axis is None:

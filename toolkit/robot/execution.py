@@ -523,9 +523,7 @@ def plan_grip(robot: _Robot, cfg: ExecutionConfig, q_grasp: np.ndarray, mesh, co
     jac = contact_jacobians(robot, q_grasp)
     levers = [J.T @ u for J, u in zip(jac, inward)]  # (4,) per finger: pad speed into the surface per joint rate
     push = [int(np.argmax(np.abs(lv))) for lv in levers]
-    # a finger whose best joint moves its pad more sideways than into the surface has no pushing
-    # joint: force-limiting it would make the finger yield along the surface, where it has to
-    # carry the weight; it holds every angle stiffly instead, a post the others squeeze against
+    # which fingers push at all (push_max_angle_deg, see the docstring)
     cos_max = np.cos(np.radians(cfg.push_max_angle_deg))
     pushes = [abs(lv[j]) >= cos_max * np.linalg.norm(J[:, j]) for lv, j, J in zip(levers, push, jac)]
 
