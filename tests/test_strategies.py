@@ -736,3 +736,82 @@ def test_min_axial_normal_falls_back_when_a_hand_sees_no_end_cap(rugby, rugby_sl
     assert len(a) > 0 and np.array_equal(a.idx, b.idx)
     c = strict.sample_slice(cloud, sets["left"], 1, r_dir, CTX, np.random.default_rng(0))
     assert len(c) > 0 and (cloud.normals[c.idx.ravel()] @ -axis).min() >= 0.4
+
+
+def _mesh_cloud(mesh, n: int = 20_000) -> Cloud:
+    import trimesh
+
+    pts, face = trimesh.sample.sample_surface_even(mesh, n, seed=0)
+    return Cloud(np.asarray(pts), np.asarray(mesh.face_normals)[face])
+
+
+def test_axis_split_pinches_a_thin_wall_thumb_outside():
+    """split: axis (the pinch pass) on an open tube of 4 mm wall lying across the approach
+    axis: at each end the thumb takes the outer face (normal out of the end), both fingers
+    the inner face (normal back into the object), and such triplets exist; the robot split
+    keeps its own rule."""
+    import trimesh
+
+    wall = trimesh.creation.annulus(r_min=0.146, r_max=0.15, height=0.05, sections=96)
+    cloud = _mesh_cloud(wall)
+    axis, origin = np.array([1.0, 0.0, 0.0]), np.zeros(3)
+    sets = SLICER.build("planar").compute(cloud, axis, origin, CTX)
+    r_dir = CTX.robot_direction(origin, axis)
+    pinch = SAMPLER.build({"name": "cross_slice", "split": "axis", "min_axial_normal": -1.0})
+    m = pinch.config.normal_margin
+    for side, sign in (("right", 1.0), ("left", -1.0)):
+        out = [pinch.sample_slice(cloud, sets[side], k, r_dir, CTX, np.random.default_rng(0)) for k in range(3)]
+        assert sum(len(t) for t in out) > 0
+        for t in out:
+            if len(t):
+                N = cloud.normals[t.idx]
+                assert (N[:, 0] @ (sign * axis) > m).all()
+                assert (N[:, 1:] @ (sign * axis) < -m).all()
+
+
+def test_the_end_cap_pass_leaves_thin_walls_to_the_pinch(rugby, rugby_slices):
+    """cross_slice's own (end-cap) pass offers no triplets at a thin wall's end, where the pinch
+    pass goes next; without a pinch pass it samples there; a solid end is unaffected."""
+    import trimesh
+
+    cloud = _mesh_cloud(trimesh.creation.annulus(r_min=0.146, r_max=0.15, height=0.05, sections=96))
+    axis, origin = np.array([1.0, 0.0, 0.0]), np.zeros(3)
+    sets = SLICER.build("planar").compute(cloud, axis, origin, CTX)
+    r_dir = CTX.robot_direction(origin, axis)
+    with_pinch = SAMPLER.build({"name": "cross_slice"})
+    no_pinch = SAMPLER.build({"name": "cross_slice", "pinch_pass": False})
+    for side in ("right", "left"):
+        assert sum(len(t) for t in with_pinch.sample(cloud, sets[side], r_dir, CTX, np.random.default_rng(0))) == 0
+        assert sum(len(t) for t in no_pinch.sample(cloud, sets[side], r_dir, CTX, np.random.default_rng(0))) > 0
+    axis, o, r_dir, sets = rugby_slices
+    for side in ("right", "left"):
+        a = with_pinch.sample(rugby, sets[side], r_dir, CTX, np.random.default_rng(0))
+        b = no_pinch.sample(rugby, sets[side], r_dir, CTX, np.random.default_rng(0))
+        assert sum(len(t) for t in a) > 0 and all(np.array_equal(x.idx, y.idx) for x, y in zip(a, b))
+
+
+def test_axis_split_finds_nothing_on_a_convex_solid():
+    """On a solid convex body every normal near an end faces out of it: the pinch pass has no
+    finger points and no triplets (it costs nothing on such objects)."""
+    import trimesh
+
+    cloud = _mesh_cloud(trimesh.creation.cylinder(radius=0.15, height=0.05, sections=96))
+    axis, origin = np.array([1.0, 0.0, 0.0]), np.zeros(3)
+    sets = SLICER.build("planar").compute(cloud, axis, origin, CTX)
+    r_dir = CTX.robot_direction(origin, axis)
+    pinch = SAMPLER.build({"name": "cross_slice", "split": "axis", "min_axial_normal": -1.0})
+    for side in ("right", "left"):
+        assert sum(len(t) for t in pinch.sample(cloud, sets[side], r_dir, CTX, np.random.default_rng(0))) == 0
+
+
+def test_cross_slice_fallback_passes():
+    """With robot stages the search runs cross_slice's passes in order: its own, the pinch,
+    then the relaxed end-cap test; the later ones have no passes of their own."""
+    strict = SAMPLER.build({"name": "cross_slice"})
+    passes = strict.fallbacks()
+    assert [(p.config.min_axial_normal, p.config.split) for p in passes] == [(-1.0, "axis"), (0.0, "robot")]
+    assert all(p.fallbacks() == [] for p in passes)
+    assert passes[0].config.nmax == strict.config.nmax
+    assert [p.config.split for p in SAMPLER.build({"name": "cross_slice", "pinch_pass": False}).fallbacks()] == ["robot"]
+    assert [p.config.split for p in SAMPLER.build({"name": "cross_slice", "relaxed_min_axial_normal": None}).fallbacks()] == ["axis"]
+    assert SAMPLER.build({"name": "cross_slice", "split": "axis", "relaxed_min_axial_normal": None}).fallbacks() == []

@@ -247,8 +247,7 @@ def run_query(
     sampler = pipeline.build("sampler")
     # with robot stages, a sampler that prefers some triplets (cross_slice: the end caps) may
     # offer a looser copy, searched when its own candidates found no grasp the robot can take
-    relaxed = getattr(sampler, "relaxed", lambda: None)() if robot is not None else None
-    passes = [sampler] + ([relaxed] if relaxed is not None else [])
+    passes = [sampler] + (list(getattr(sampler, "fallbacks", list)()) if robot is not None else [])
     pairing = pipeline.build("pairing")
     metric = pipeline.build("metric")
 

@@ -154,6 +154,8 @@ class _TripletSampler:
             return empty_triplets(slices.side, level)
         outward = np.asarray(slices.axis) * (1.0 if slices.side == "right" else -1.0)
         lim = self.config.min_axial_normal
+        if lim > 0.0 and self.skips_thin_walls and self._thin_wall(cloud, slices, outward):
+            return empty_triplets(slices.side, level)
         if lim > -1.0 and self._end_cap_visible(cloud, slices, r_dir, outward):
             # min_axial_normal is a test of each point on its own: the pools keep the points that
             # pass it, so the draws (uniform over the combinations left, as rejection would give)
@@ -165,6 +167,25 @@ class _TripletSampler:
                 return empty_triplets(slices.side, level)
         # (else the filter would leave this hand nothing: it samples as the paper does)
         return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng)
+
+    skips_thin_walls = False  # cross_slice with a pinch pass: no end-cap triplets on a thin wall
+
+    def _thin_wall(self, cloud: Cloud, slices: SliceSet, outward: np.ndarray) -> bool:
+        """Whether this hand's end of the object is a thin wall: its slices hold at least
+        ``thin_wall_ratio`` points whose normal faces back into the object along the axis per
+        point facing out of it (a wall's two faces; a solid end shows its outer face only)."""
+        key = ("thin", id(slices), id(cloud))
+        hit = self._caps.get(key)
+        if hit is None:
+            m = self.config.normal_margin
+            ix = [sl.indices for sl in slices.slices if len(sl.indices)]
+            d = cloud.normals[np.concatenate(ix)] @ outward if ix else np.zeros(0)
+            n_out, n_back = int((d > m).sum()), int((d < -m).sum())
+            thin = n_out > 0 and n_back >= self.config.thin_wall_ratio * n_out
+            if len(self._caps) >= 8:
+                self._caps.clear()
+            hit = self._caps[key] = (thin, slices, cloud)
+        return hit[0]
 
     def _end_cap_visible(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, outward: np.ndarray) -> bool:
         """Whether some level of this hand's slices has a thumb point and two finger points
@@ -182,7 +203,7 @@ class _TripletSampler:
                 if (N[st] @ outward >= lim).any() and (N[sf] @ outward >= lim).sum() >= 2:
                     seen = True
                     break
-            if len(self._caps) >= 4:  # one query's two hands, and the one before
+            if len(self._caps) >= 8:  # one query's two hands (two tests each), and the one before
                 self._caps.clear()
             hit = self._caps[key] = (seen, slices, cloud)  # held, so their ids are not reused
         return hit[0]
@@ -282,20 +303,62 @@ class CrossSliceSampler(_TripletSampler):
             description="with robot stages: when no candidate of min_axial_normal's search was taken, the search runs "
             "again with this (None: it does not)",
         )
+        split: Literal["robot", "axis"] = Field(
+            "robot", description="thumb and finger points told apart by their normal along the robot direction "
+            "(thumb_normals; the paper's rule) or along the approach axis: thumb normals out of the object's end, "
+            "finger normals back into it (a pinch across a thin wall: thumb outside, fingers inside)"
+        )
+        # On the pan and the mask (thin walls) the pinch solves IK where the end-cap and relaxed
+        # passes do not: measured with 50 candidates, seeds 0-3, the pinch alone solved the mask
+        # 4 of 4 and the pan 1 of 4 (thumb inside, fingers outside: 0 of 8).
+        pinch_pass: bool = Field(
+            True, description="with robot stages: when no candidate of this sampler's own pass was taken, a pass "
+            "with split: axis and no min_axial_normal test, before the relaxed one (convex solids have no finger "
+            "points there: it costs them nothing)"
+        )
+        # The pan's and the mask's ends: 0.93-1.02 points facing back per point facing out; the
+        # other catalog objects 0-0.38.  Their end-cap pass (0.4) solved none of those 8 queries.
+        thin_wall_ratio: float = Field(
+            0.6, gt=0.0, description="with pinch_pass: a hand whose slices hold this many points facing back into the "
+            "object along the axis per point facing out of it (a thin wall) gets no end-cap triplets "
+            "(min_axial_normal > 0): the search goes straight to the pinch pass"
+        )
+
+    @property
+    def skips_thin_walls(self) -> bool:
+        return self.config.pinch_pass and self.config.split == "robot"
 
     def relaxed(self) -> "CrossSliceSampler | None":
         """The sampler of the search's second pass (``relaxed_min_axial_normal``), or None."""
         lim = self.config.relaxed_min_axial_normal
         if lim is None or lim >= self.config.min_axial_normal:
             return None
-        return CrossSliceSampler(self.config.model_copy(update={"min_axial_normal": lim}))
+        return CrossSliceSampler(self.config.model_copy(update={"min_axial_normal": lim, "pinch_pass": False}))
+
+    def pinch(self) -> "CrossSliceSampler | None":
+        """The sampler of the search's pinch pass (``pinch_pass``), or None."""
+        if not self.config.pinch_pass or self.config.split == "axis":
+            return None
+        update = {"split": "axis", "min_axial_normal": -1.0, "relaxed_min_axial_normal": None, "pinch_pass": False}
+        return CrossSliceSampler(self.config.model_copy(update=update))
+
+    def fallbacks(self) -> list["CrossSliceSampler"]:
+        """The samplers of the passes after this one's, in order (robot stages only): the pinch,
+        then the relaxed end-cap test.  Measured on the 8 queries (pan and mask, seeds 0-3) that
+        the end-cap pass leaves unsolved, 60 s budget: 5 solved in this order, 4 in the other
+        (it runs past the budget: 3 passes of 50 candidates take 65-79 s), 3 without the pinch."""
+        return [x for x in (self.pinch(), self.relaxed()) if x is not None]
 
     def pools(self, cloud, slices, level, r_dir):
         m = self.config.normal_margin
-        r_dir = self.thumb_direction(r_dir)
-        st, _ = split_thumb_fingers(cloud, slices.slices[level].indices, r_dir, m)
+        if self.config.split == "axis":
+            # thumb: normal . outward > m (the outer face of the end); fingers: < -m (the inner face)
+            d = -np.asarray(slices.axis, dtype=float) * (1.0 if slices.side == "right" else -1.0)
+        else:
+            d = self.thumb_direction(r_dir)
+        st, _ = split_thumb_fingers(cloud, slices.slices[level].indices, d, m)
         k = self.config.neighbours
         lv = range(max(0, level - k), min(len(slices.slices), level + k + 1))
         ix = np.unique(np.concatenate([slices.slices[j].indices for j in lv]))
-        _, sf = split_thumb_fingers(cloud, ix, r_dir, m)
+        _, sf = split_thumb_fingers(cloud, ix, d, m)
         return st, sf
