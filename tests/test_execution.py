@@ -175,6 +175,39 @@ def test_holding_torque_grows_with_the_weight_and_falls_with_friction(world, pla
     assert holding_torque(robot, q, mesh, obj.mass_kg, 0.4, 0.0) <= ExecutionConfig().finger_torque_nm
 
 
+def test_pregrasp_retreats_each_palm_along_its_direction(world, planned):
+    """pregrasp_candidates: per opening, one pre-grasp per APPROACH_DIRECTIONS, in that order;
+    each palm ends retreat_m from its grasp pose (orientation kept): ``up`` straight up, ``out``
+    away from the object's centre and never downwards."""
+    from toolkit.robot.execution import APPROACH_DIRECTIONS, pregrasp_candidates
+
+    obj, res = planned
+    q = np.array(res.ik["q"])
+    robot = _Robot.create(world)
+    kin = robot.kin
+
+    def palms(x):
+        kin.update(robot.to_kin(x))
+        return {s: kin.frame_pose(kin.palm_frames[s]) for s in ("right", "left")}
+
+    at = palms(q)
+    centre = np.asarray(world.object_mesh.bounds).mean(axis=0)
+    cands = list(pregrasp_candidates(world, q, (0.3, 0.0), 0.08))
+    assert len(cands) == 2 * len(APPROACH_DIRECTIONS) and APPROACH_DIRECTIONS[-1] == "out"
+    for k, (pre, _) in enumerate(cands):
+        direction = APPROACH_DIRECTIONS[k % len(APPROACH_DIRECTIONS)]
+        for s, (pos, R) in palms(pre).items():
+            move = pos - at[s][0]
+            assert np.linalg.norm(move) == pytest.approx(0.08, abs=2e-3)
+            assert np.abs(R - at[s][1]).max() < 1e-3
+            if direction == "up":
+                assert move[2] == pytest.approx(0.08, abs=2e-3)
+            if direction == "out":
+                assert move[2] >= -1e-3
+                horizontal = (at[s][0] - centre)[:2]
+                assert move[:2] @ horizontal > 0
+
+
 def test_fingers_that_cannot_push_into_the_surface_hold_their_angles(world, planned):
     """plan_grip: a finger whose best joint moves its pad more than push_max_angle_deg away from
     the inward normal gets no squeeze offset and every joint at the rated torque (a post); the

@@ -1004,7 +1004,10 @@ def execute_grasp(
 
 
 # ------------------------------------------------------------------------------------ paths, media
-APPROACH_DIRECTIONS = ("back", "up", "back_up")
+#: retreat directions of the pre-grasp, in the order tried: ``back`` (palm away from its
+#: contacts' centroid), ``up``, both, ``out`` (the contacts' centroid away from the object's
+#: centre, not downwards: slides a pinch off the wall it straddles, the fingers on the inner face)
+APPROACH_DIRECTIONS = ("back", "up", "back_up", "out")
 
 
 def approach_path(
@@ -1072,12 +1075,18 @@ def _retreated(world, robot: _Robot, q_grasp: np.ndarray, opened: np.ndarray, di
     x = robot.to_kin(opened)
     kin.update(x)
     pts = world.contact_points(q_grasp)
+    centre = np.asarray(world.object_mesh.bounds, dtype=float).mean(axis=0) if world.object_mesh is not None else None
     goals = {}
     for s in SIDES:
         palm, R = kin.frame_pose(kin.palm_frames[s])
-        back = palm - np.mean([pts[(s, f)] for f in FINGERS], axis=0)
+        mid = np.mean([pts[(s, f)] for f in FINGERS], axis=0)
+        back = palm - mid
         back /= max(np.linalg.norm(back), 1e-9)
-        d = {"back": back, "up": np.array([0.0, 0.0, 1.0]), "back_up": back + [0.0, 0.0, 1.0]}[direction]
+        if direction == "out":  # never down, towards the support
+            d = mid - centre if centre is not None else back.copy()
+            d[2] = max(d[2], 0.0)
+        else:
+            d = {"back": back, "up": np.array([0.0, 0.0, 1.0]), "back_up": back + [0.0, 0.0, 1.0]}[direction]
         goals[s] = (palm + dist * d / np.linalg.norm(d), R)
     for _ in range(60):
         kin.update(x, jacobians=True)
