@@ -87,15 +87,10 @@ class SideProblem:
             r = np.concatenate([r, rc])
         if not jac:
             return r, None
-        J = np.empty((18, len(self.dofs)))
-        for k, fid in enumerate(self.fids):
-            Jf = kin.frame_jacobian(fid)[:, self.dofs]
-            J[3 * k : 3 * k + 3] = Jf[:3]
-            # d/dt (z - d) = w x z = -[z]x w, the rows of [z]x Jw written out
-            (x, y, z), W = Z[k] * -self.w_ori, Jf[3:]
-            J[9 + 3 * k] = y * W[2] - z * W[1]
-            J[10 + 3 * k] = z * W[0] - x * W[2]
-            J[11 + 3 * k] = x * W[1] - y * W[0]
+        Jf = np.stack([kin.frame_jacobian(fid)[:, self.dofs] for fid in self.fids])  # (3 fingers, 6, n)
+        # d/dt (z - d) = w x z = -[z]x w: per finger, (-w_ori z) x (each column of Jw)
+        Jz = np.cross(-self.w_ori * Z[:, None, :], Jf[:, 3:].transpose(0, 2, 1)).transpose(0, 2, 1)
+        J = np.concatenate([Jf[:, :3].reshape(9, -1), Jz.reshape(9, -1)])
         if Jc is not None and len(Jc):
             J = np.vstack([J, Jc])
         return r, J
@@ -232,11 +227,11 @@ def damped_step(J: np.ndarray, e: np.ndarray, lam: float) -> np.ndarray:
     (With more rows than joints the same step is (J^T J + lambda^2 I)^-1 J^T e, the smaller solve.)"""
     if J.shape[0] > J.shape[1]:
         A = J.T @ J
-        A[np.diag_indices_from(A)] += lam**2
+        A.flat[:: A.shape[0] + 1] += lam**2
         step = np.linalg.solve(A, J.T @ e)
     else:
         A = J @ J.T
-        A[np.diag_indices_from(A)] += lam**2
+        A.flat[:: A.shape[0] + 1] += lam**2
         step = J.T @ np.linalg.solve(A, e)
     n = np.abs(step).max()
     return step * (MAX_STEP_RAD / n) if n > MAX_STEP_RAD else step
