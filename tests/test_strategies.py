@@ -770,19 +770,22 @@ def test_axis_split_pinches_a_thin_wall_thumb_outside():
 
 
 def test_the_end_cap_pass_leaves_thin_walls_to_the_pinch(rugby, rugby_slices):
-    """cross_slice's own (end-cap) pass offers no triplets at a thin wall's end, where the pinch
-    pass goes next; without a pinch pass it samples there; a solid end is unaffected."""
+    """With robot stages cross_slice's first (end-cap) pass offers no triplets at a thin wall's
+    end, where the pinch pass goes next; without a pinch pass, or without robot stages (the
+    sampler alone), it samples there; a solid end is unaffected."""
     import trimesh
 
     cloud = _mesh_cloud(trimesh.creation.annulus(r_min=0.146, r_max=0.15, height=0.05, sections=96))
     axis, origin = np.array([1.0, 0.0, 0.0]), np.zeros(3)
     sets = SLICER.build("planar").compute(cloud, axis, origin, CTX)
     r_dir = CTX.robot_direction(origin, axis)
-    with_pinch = SAMPLER.build({"name": "cross_slice"})
-    no_pinch = SAMPLER.build({"name": "cross_slice", "pinch_pass": False})
+    alone = SAMPLER.build({"name": "cross_slice"})
+    with_pinch = alone.passes()[0]
+    no_pinch = SAMPLER.build({"name": "cross_slice", "pinch_pass": False}).passes()[0]
     for side in ("right", "left"):
         assert sum(len(t) for t in with_pinch.sample(cloud, sets[side], r_dir, CTX, np.random.default_rng(0))) == 0
         assert sum(len(t) for t in no_pinch.sample(cloud, sets[side], r_dir, CTX, np.random.default_rng(0))) > 0
+        assert sum(len(t) for t in alone.sample(cloud, sets[side], r_dir, CTX, np.random.default_rng(0))) > 0
     axis, o, r_dir, sets = rugby_slices
     for side in ("right", "left"):
         a = with_pinch.sample(rugby, sets[side], r_dir, CTX, np.random.default_rng(0))
@@ -811,6 +814,10 @@ def test_cross_slice_fallback_passes():
     passes = strict.fallbacks()
     assert [(p.config.min_axial_normal, p.config.split) for p in passes] == [(-1.0, "axis"), (0.0, "robot")]
     assert all(p.fallbacks() == [] for p in passes)
+    everything = strict.passes()
+    assert everything[0].config == strict.config and everything[0].skips_thin_walls and not strict.skips_thin_walls
+    assert [p.config for p in everything[1:]] == [p.config for p in passes]
+    assert not SAMPLER.build({"name": "cross_slice", "pinch_pass": False}).passes()[0].skips_thin_walls
     assert passes[0].config.nmax == strict.config.nmax
     assert [p.config.split for p in SAMPLER.build({"name": "cross_slice", "pinch_pass": False}).fallbacks()] == ["robot"]
     assert [p.config.split for p in SAMPLER.build({"name": "cross_slice", "relaxed_min_axial_normal": None}).fallbacks()] == ["axis"]

@@ -246,8 +246,9 @@ def run_query(
     slicer = pipeline.build("slicer")
     sampler = pipeline.build("sampler")
     # with robot stages, a sampler that prefers some triplets (cross_slice: the end caps) may
-    # offer a looser copy, searched when its own candidates found no grasp the robot can take
-    passes = [sampler] + (list(getattr(sampler, "fallbacks", list)()) if robot is not None else [])
+    # offer other passes (cross_slice: a pinch, a looser end-cap test), searched in turn when
+    # the candidates before found no grasp the robot can take
+    passes = sampler.passes() if robot is not None and hasattr(sampler, "passes") else [sampler]
     pairing = pipeline.build("pairing")
     metric = pipeline.build("metric")
 

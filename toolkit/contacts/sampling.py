@@ -319,14 +319,25 @@ class CrossSliceSampler(_TripletSampler):
         # The pan's and the mask's ends: 0.93-1.02 points facing back per point facing out; the
         # other catalog objects 0-0.38.  Their end-cap pass (0.4) solved none of those 8 queries.
         thin_wall_ratio: float = Field(
-            0.6, gt=0.0, description="with pinch_pass: a hand whose slices hold this many points facing back into the "
-            "object along the axis per point facing out of it (a thin wall) gets no end-cap triplets "
-            "(min_axial_normal > 0): the search goes straight to the pinch pass"
+            0.6, gt=0.0, description="with robot stages and pinch_pass: a hand whose slices hold this many points "
+            "facing back into the object along the axis per point facing out of it (a thin wall) gets no end-cap "
+            "triplets (min_axial_normal > 0): the search goes straight to the pinch pass"
         )
+
+    _skip_thin = False  # set on the first of passes(): the pinch pass follows it
 
     @property
     def skips_thin_walls(self) -> bool:
-        return self.config.pinch_pass and self.config.split == "robot"
+        return self._skip_thin
+
+    def passes(self) -> list["CrossSliceSampler"]:
+        """The samplers of the search's passes with robot stages, in order: this one (a copy
+        that leaves thin walls to the pinch pass when there is one), then :meth:`fallbacks`.
+        Without robot stages the search has only this sampler, which samples thin walls too."""
+        rest = self.fallbacks()
+        first = CrossSliceSampler(self.config)
+        first._skip_thin = self.pinch() is not None
+        return [first, *rest]
 
     def relaxed(self) -> "CrossSliceSampler | None":
         """The sampler of the search's second pass (``relaxed_min_axial_normal``), or None."""
