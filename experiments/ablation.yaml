@@ -1,8 +1,9 @@
 # The README's main job: every IK solver on the force-closure grasps of every catalog object.
 #   toolkit run experiments/ablation.yaml       -> results/ablation/ (relative to the current folder)
-# Sized to finish in about 11 minutes on 2 cores with the process executor (440 trials in
-# 10 min 42 s; the paper's Jacobian transpose takes most of it, 7.6 s per trial, as the search's
-# second pass gives a trial whose first 5 candidates all fail 5 more).
+# Sized to finish in about 12 minutes on 2 cores with the process executor (440 trials in
+# 11 min 26 s; the paper's Jacobian transpose takes most of it, 8.2 s per trial, as the search's
+# later passes, the pinch and the relaxed end-cap test, give a trial whose first 5 candidates
+# all fail 5 more each).
 # Each trial hands at most 5 force-closure candidates to IK, and each solver is bounded by
 # restarts and iterations; the wall-clock budgets (time_budget_s) are only a safety net that
 # does not bind, so the rows are reproducible whatever the machine load.
