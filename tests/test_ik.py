@@ -177,3 +177,19 @@ def test_a_new_search_pass_keeps_failed_triplets_but_not_their_neighbourhoods():
     assert loose.config.nmax == strict.config.nmax
     assert SAMPLER.build({"name": "cross_slice", "relaxed_min_axial_normal": None}).relaxed() is None
     assert SAMPLER.build({"name": "cross_slice", "min_axial_normal": -1.0}).relaxed() is None
+
+
+@pytest.mark.slow
+def test_the_mask_shell_is_reached_by_a_pinch():
+    """End to end up to IK on the thin-walled mask (seed 0): the end-cap pass leaves its thin
+    ends to the pinch pass, whose grasp the robot reaches: each hand's thumb on the outer face
+    of its end, both fingers on the inner face, every fingertip within 5 mm."""
+    from toolkit.pipeline import run_query
+
+    r = run_query("ironmanmask", seed=0, stages="ik")
+    assert r.success and r.ik["success"] and r.ik["max_error_m"] <= 0.005
+    g = r.grasp
+    axis = np.asarray(g.axis, dtype=float)
+    for rows, sign in ((slice(0, 3), 1.0), (slice(3, 6), -1.0)):
+        d = g.normals[rows] @ (sign * axis)
+        assert d[0] > 0.2 and (d[1:] < -0.2).all(), d
