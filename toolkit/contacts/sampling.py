@@ -30,6 +30,11 @@ def split_thumb_fingers(cloud: Cloud, indices: np.ndarray, r_dir: np.ndarray, ma
     return indices[d < -margin], indices[d > margin]
 
 
+def outward_axis(slices: SliceSet) -> np.ndarray:
+    """The approach axis pointing out of this hand's end of the object."""
+    return np.asarray(slices.axis, dtype=float) * (1.0 if slices.side == "right" else -1.0)
+
+
 def triangle_checks(p_t: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, ctx: SearchContext, min_quality: float):
     """Vectorised eqs. (2)-(5) for m candidate triangles; each argument (m, 3).
 
@@ -77,7 +82,7 @@ class _TripletSampler:
 
     def __init__(self, config):
         self.config = config
-        self._caps: dict = {}  # (slices, cloud) ids -> (end cap visible, slices, cloud)
+        self._caps: dict = {}  # (test, slices id, cloud id) -> (answer, slices, cloud): _per_hand
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config!r})"
@@ -152,7 +157,7 @@ class _TripletSampler:
         st, sf = self.pools(cloud, slices, level, r_dir)
         if len(st) == 0 or len(sf) < 2:
             return empty_triplets(slices.side, level)
-        outward = np.asarray(slices.axis) * (1.0 if slices.side == "right" else -1.0)
+        outward = outward_axis(slices)
         lim = self.config.min_axial_normal
         if lim > 0.0 and self.skips_thin_walls and self._thin_wall(cloud, slices, outward):
             return empty_triplets(slices.side, level)
@@ -168,24 +173,32 @@ class _TripletSampler:
         # (else the filter would leave this hand nothing: it samples as the paper does)
         return self.sample_level(cloud, slices.side, level, st, sf, ctx, rng)
 
-    skips_thin_walls = False  # cross_slice with a pinch pass: no end-cap triplets on a thin wall
+    skips_thin_walls = False  # set by cross_slice's passes() when a pinch pass follows this one
+
+    def _per_hand(self, test: str, cloud: Cloud, slices: SliceSet, compute) -> bool:
+        """``compute()`` once per (test, this hand's slices, cloud); the slices and cloud are
+        held with the answer, so their ids are not reused while it is kept."""
+        key = (test, id(slices), id(cloud))
+        hit = self._caps.get(key)
+        if hit is None:
+            if len(self._caps) >= 8:  # one query's two hands (two tests each), and the one before
+                self._caps.clear()
+            hit = self._caps[key] = (bool(compute()), slices, cloud)
+        return hit[0]
 
     def _thin_wall(self, cloud: Cloud, slices: SliceSet, outward: np.ndarray) -> bool:
         """Whether this hand's end of the object is a thin wall: its slices hold at least
         ``thin_wall_ratio`` points whose normal faces back into the object along the axis per
         point facing out of it (a wall's two faces; a solid end shows its outer face only)."""
-        key = ("thin", id(slices), id(cloud))
-        hit = self._caps.get(key)
-        if hit is None:
+
+        def compute() -> bool:
             m = self.config.normal_margin
             ix = [sl.indices for sl in slices.slices if len(sl.indices)]
             d = cloud.normals[np.concatenate(ix)] @ outward if ix else np.zeros(0)
             n_out, n_back = int((d > m).sum()), int((d < -m).sum())
-            thin = n_out > 0 and n_back >= self.config.thin_wall_ratio * n_out
-            if len(self._caps) >= 8:
-                self._caps.clear()
-            hit = self._caps[key] = (thin, slices, cloud)
-        return hit[0]
+            return n_out > 0 and n_back >= self.config.thin_wall_ratio * n_out
+
+        return self._per_hand("thin_wall", cloud, slices, compute)
 
     def _end_cap_visible(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, outward: np.ndarray) -> bool:
         """Whether some level of this hand's slices has a thumb point and two finger points
@@ -193,20 +206,16 @@ class _TripletSampler:
         seen from the front shows no end face): the end-cap preference then falls back to every
         point, for the whole hand, so that clouds that do show the caps sample exactly as before."""
         lim = self.config.min_axial_normal
-        key = (id(slices), id(cloud))
-        hit = self._caps.get(key)
-        if hit is None:
+
+        def compute() -> bool:
             N = cloud.normals
-            seen = False
             for level in range(len(slices.slices)):
                 st, sf = self.pools(cloud, slices, level, r_dir)
                 if (N[st] @ outward >= lim).any() and (N[sf] @ outward >= lim).sum() >= 2:
-                    seen = True
-                    break
-            if len(self._caps) >= 8:  # one query's two hands (two tests each), and the one before
-                self._caps.clear()
-            hit = self._caps[key] = (seen, slices, cloud)  # held, so their ids are not reused
-        return hit[0]
+                    return True
+            return False
+
+        return self._per_hand("end_cap", cloud, slices, compute)
 
     def sample(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, ctx: SearchContext, rng: np.random.Generator) -> list[Triplets]:
         """Triplets of every level of ``slices``, in level order."""
@@ -324,19 +333,13 @@ class CrossSliceSampler(_TripletSampler):
             "triplets (min_axial_normal > 0): the search goes straight to the pinch pass"
         )
 
-    _skip_thin = False  # set on the first of passes(): the pinch pass follows it
-
-    @property
-    def skips_thin_walls(self) -> bool:
-        return self._skip_thin
-
     def passes(self) -> list["CrossSliceSampler"]:
         """The samplers of the search's passes with robot stages, in order: this one (a copy
         that leaves thin walls to the pinch pass when there is one), then :meth:`fallbacks`.
         Without robot stages the search has only this sampler, which samples thin walls too."""
         rest = self.fallbacks()
         first = CrossSliceSampler(self.config)
-        first._skip_thin = self.pinch() is not None
+        first.skips_thin_walls = any(x.config.split == "axis" for x in rest)
         return [first, *rest]
 
     def relaxed(self) -> "CrossSliceSampler | None":
@@ -364,7 +367,7 @@ class CrossSliceSampler(_TripletSampler):
         m = self.config.normal_margin
         if self.config.split == "axis":
             # thumb: normal . outward > m (the outer face of the end); fingers: < -m (the inner face)
-            d = -np.asarray(slices.axis, dtype=float) * (1.0 if slices.side == "right" else -1.0)
+            d = -outward_axis(slices)
         else:
             d = self.thumb_direction(r_dir)
         st, _ = split_thumb_fingers(cloud, slices.slices[level].indices, d, m)
