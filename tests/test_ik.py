@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from toolkit.linalg import cross3, skew
 from toolkit.registry import IK
 from toolkit.robot.description import FINGERS, default_description
 from toolkit.robot.ik import IKWorld, SideProblem, kabsch
@@ -110,6 +111,15 @@ def test_kabsch_batch_matches_kabsch_and_stays_proper():
         R1, t1 = kabsch(A[k], b)
         assert np.allclose(R[k], R1, atol=1e-12) and np.allclose(t[k], t1, atol=1e-12)
         assert np.isclose(np.linalg.det(R[k]), 1.0)
+
+
+def test_cross3_and_skew_agree_with_numpy():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(5, 4, 3)), rng.normal(size=(4, 3))
+    assert np.allclose(cross3(a, b), np.cross(a, b), atol=1e-15)
+    assert np.allclose(cross3(a[0, :1], b[:1]), np.cross(a[0, :1], b[:1]), atol=1e-15)
+    v, J = rng.normal(size=(3, 3)), rng.normal(size=(3, 3, 7))
+    assert np.allclose(skew(v) @ J, np.cross(v[:, None, :], J.transpose(0, 2, 1)).transpose(0, 2, 1), atol=1e-15)
 
 
 def test_residual_jacobian_matches_finite_differences(setup):

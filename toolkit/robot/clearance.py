@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from ..linalg import cross3
 from .description import SIDES
 
 SDF_PITCH_M = 0.005  # grid pitch of the object's signed distance
@@ -386,7 +387,7 @@ class Clearance:
         D = dirs[act]
         lever = C[act] - P[La]
         # d(pen)/dq = -dir . (v + w x lever) = -dir . v + (dir x lever) . w
-        J = -np.einsum("mk,mkn->mn", D, Jl[La, :3]) + np.einsum("mk,mkn->mn", np.cross(D, lever), Jl[La, 3:])
+        J = -np.einsum("mk,mkn->mn", D, Jl[La, :3]) + np.einsum("mk,mkn->mn", cross3(D, lever), Jl[La, 3:])
         return r, self.weight * J
 
 

@@ -18,6 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..linalg import cross3
 from .description import FINGERS
 
 PER_FINGER = 3000  # forward-kinematics samples per finger
@@ -39,9 +40,9 @@ def triangle_features(P: np.ndarray, Z: np.ndarray) -> np.ndarray:
     x = i - t
     dti = np.linalg.norm(x, axis=1)
     x = x / np.maximum(dti, 1e-12)[:, None]
-    z = np.cross(x, m - t)
+    z = cross3(x, m - t)
     z = z / np.maximum(np.linalg.norm(z, axis=1), 1e-12)[:, None]
-    y = np.cross(z, x)
+    y = cross3(z, x)
     F = np.stack([x, y, z], axis=1)  # (m, 3 axes, 3)
     mt = m - t
     mx, my = (F[:, 0] * mt).sum(axis=1), (F[:, 1] * mt).sum(axis=1)

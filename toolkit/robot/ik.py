@@ -25,6 +25,7 @@ import numpy as np
 from pydantic import Field
 
 from ..errors import ConfigError
+from ..linalg import skew
 from ..registry import IK, StrategyConfig
 from .description import FINGERS
 from .kinematics import JointOrder, Kinematics, SideTargets, joint_permutation
@@ -88,8 +89,8 @@ class SideProblem:
         if not jac:
             return r, None
         Jf = np.stack([kin.frame_jacobian(fid)[:, self.dofs] for fid in self.fids])  # (3 fingers, 6, n)
-        # d/dt (z - d) = w x z = -[z]x w: per finger, (-w_ori z) x (each column of Jw)
-        Jz = np.cross(-self.w_ori * Z[:, None, :], Jf[:, 3:].transpose(0, 2, 1)).transpose(0, 2, 1)
+        # d/dt (z - d) = w x z = -[z]x w: per finger, -w_ori [z]x Jw
+        Jz = (-self.w_ori) * (skew(Z) @ Jf[:, 3:])
         J = np.concatenate([Jf[:, :3].reshape(9, -1), Jz.reshape(9, -1)])
         if Jc is not None and len(Jc):
             J = np.vstack([J, Jc])
@@ -101,14 +102,12 @@ class SideProblem:
 
     def errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(position error per finger (3,) m, pad angle per finger (3,) degrees)."""
-        q = self.full(x)
-        self.kin.update(q)
-        pe, ang = np.empty(3), np.empty(3)
-        for k, fid in enumerate(self.fids):
-            p, R = self.kin.frame_pose(fid)
-            pe[k] = np.linalg.norm(p - self.targets.points[k])
-            ang[k] = np.degrees(np.arccos(np.clip(R[:, 2] @ self.inward[k], -1, 1)))
-        return pe, ang
+        self.kin.update(self.full(x))
+        oMf = self.kin.data.oMf
+        P = np.array([oMf[f].translation for f in self.fids])
+        Z = np.array([oMf[f].rotation[:, 2] for f in self.fids])
+        pe = np.sqrt(((P - self.targets.points) ** 2).sum(axis=1))
+        return pe, np.degrees(np.arccos(np.clip((Z * self.inward).sum(axis=1), -1.0, 1.0)))
 
     def note(self, x: np.ndarray) -> None:
         e = float(self.errors(x)[0].max())

@@ -45,6 +45,7 @@ import numpy as np
 import pybullet as p
 
 from ..errors import InputError, ToolkitError
+from ..linalg import cross3
 from .description import DESCRIPTION_FILE, SIDES, load_support
 from .urdf import USED_FINGERS, RobotModel, load_robot_model, resolved_urdf
 
@@ -85,15 +86,6 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
         ],
         -2,
     )
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (n,3) arrays (np.cross is several times slower at this size)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
 
 
 def mesh_hash(mesh) -> str:
@@ -606,8 +598,8 @@ class World:
             n = len(sts)
             a = self._states = np.fromiter(itertools.chain.from_iterable(s[0] + s[1] for s in sts), float, 7 * n).reshape(n, 7)
         qv, qw = a[:, 3:6], a[:, 6:7]
-        t = 2.0 * _cross(qv, local)
-        return a[:, :3] + local + qw * t + _cross(qv, t)
+        t = 2.0 * cross3(qv, local)
+        return a[:, :3] + local + qw * t + cross3(qv, t)
 
     def _pair_limits(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
         """Per pair: distance threshold and squared centre distance under which the bounding
