@@ -578,3 +578,15 @@ def test_default_torque_scale_is_the_object_radius():
     assert q.value == pytest.approx(hull_epsilon(primitive_wrenches(p, n, 0.4, 8, CENTRE, 0.2)), rel=1e-12)
     qc = FerrariCanny(FerrariCanny.Config(torque_origin="contacts")).evaluate(p, n, CENTRE, 0.2)
     np.testing.assert_allclose(qc.torque_origin, p.mean(axis=0))
+
+
+def test_bench_metric_reports_the_gate_warm_and_after_hulls_and_agrees_with_plain_qhull():
+    from toolkit.bench import bench_metric
+
+    rows = bench_metric(n_grasps=12, seed=1)
+    assert [r["cone_edges"] for r in rows] == [4, 8, 16]
+    for r in rows:
+        assert r["force_closure"] == 12 and r["grasps_drawn"] >= 12
+        assert r["max_abs_diff"] < 1e-6
+        assert 0 < r["gate_us_median"] and 0 < r["gate_after_hull_us_median"]
+        assert r["q1_ms_median"] > 0 and r["plain_qhull_ms_median"] > 0

@@ -116,7 +116,12 @@ def bench_search(objects: str, seeds: int, samplers: list[str], cloud: str = "su
 
 def bench_metric(n_grasps: int = 300, seed: int = 0) -> list[dict]:
     """The exact gate and Q1 against a plain qhull hull (scipy defaults) on random grasps
-    of a rugby-ball-sized ellipsoid, for 4, 8 and 16 cone edges."""
+    of a rugby-ball-sized ellipsoid, for 4, 8 and 16 cone edges.
+
+    The gate is timed twice: over all drawn grasps one after another, and right after the
+    two hulls of each force-closure grasp.  The second is several times slower on these
+    machines (the hulls leave the caches cold: 28 against about 200 us with 8 edges); the
+    search's gates, between its hulls, sit in between (about 80 us on the pan)."""
     from scipy.spatial import ConvexHull, QhullError
 
     from .contacts.metric import hull_epsilon, primitive_wrenches, strict_force_closure
@@ -127,18 +132,19 @@ def bench_metric(n_grasps: int = 300, seed: int = 0) -> list[dict]:
     radius = float(np.linalg.norm(pts - o, axis=1).max())
     rows = []
     for edges in (4, 8, 16):
-        tg, tq, th, diffs, n_fc, n = [], [], [], [], 0, 0
-        while n_fc < n_grasps and n < 50 * n_grasps:
-            n += 1
+        drawn, fc_set, tg = [], [], []
+        while len(fc_set) < n_grasps and len(drawn) < 50 * n_grasps:
             idx = rng.choice(len(pts), 6, replace=False)
             W = primitive_wrenches(pts[idx], nrm[idx], 0.4, edges, o, radius)
+            drawn.append(W)
+            if strict_force_closure(W):
+                fc_set.append(W)
+        for W in drawn:  # the gate on its own, one grasp after another (as in a screened block)
             t0 = time.perf_counter()
-            fc = strict_force_closure(W)
-            t1 = time.perf_counter()
-            tg.append(t1 - t0)
-            if not fc:
-                continue
-            n_fc += 1
+            strict_force_closure(W)
+            tg.append(time.perf_counter() - t0)
+        tq, th, tcold, diffs = [], [], [], []
+        for W in fc_set:
             t2 = time.perf_counter()
             q = hull_epsilon(W)
             t3 = time.perf_counter()
@@ -148,17 +154,20 @@ def bench_metric(n_grasps: int = 300, seed: int = 0) -> list[dict]:
             except QhullError:
                 ref = 0.0
             t4 = time.perf_counter()
+            strict_force_closure(W)  # right after two hulls: cold caches, as between a search's hulls
+            tcold.append(time.perf_counter() - t4)
             tq.append(t3 - t2), th.append(t4 - t3), diffs.append(abs(q - ref))
         rows.append(
             {
                 "cone_edges": edges,
-                "grasps_drawn": n,
-                "force_closure": n_fc,
+                "grasps_drawn": len(drawn),
+                "force_closure": len(fc_set),
                 "gate_us_median": float(np.median(tg) * 1e6),
                 "gate_us_p99": float(np.percentile(tg, 99) * 1e6),
-                "q1_ms_median": float(np.median(tq) * 1e3),
-                "plain_qhull_ms_median": float(np.median(th) * 1e3),
-                "speedup": float(np.median(th) / np.median(tq)),
+                "gate_after_hull_us_median": float(np.median(tcold) * 1e6) if tcold else 0.0,
+                "q1_ms_median": float(np.median(tq) * 1e3) if tq else 0.0,
+                "plain_qhull_ms_median": float(np.median(th) * 1e3) if th else 0.0,
+                "speedup": float(np.median(th) / np.median(tq)) if tq else 0.0,
                 "max_abs_diff": float(max(diffs) if diffs else 0.0),
             }
         )
