@@ -38,6 +38,7 @@ from toolkit.contacts.metric import (
     hull_nearest_facets,
     primitive_wrenches,
     strict_force_closure,
+    weak_directions,
 )
 from toolkit.contacts.types import Quality
 from toolkit.pipeline import run_query
@@ -495,9 +496,10 @@ def test_nearest_facets_are_supporting_planes_at_their_distance():
 
 
 def test_learned_facets_skip_hulls_without_changing_the_grasps(monkeypatch):
-    """The search screens later pairs along the nearest facets of hulls below the threshold and
-    bounds Q1 by circumscribed 4-edge cones first: on the pan (most pairs just below the threshold)
-    the same grasps come out as with neither, with several times fewer hulls."""
+    """The search screens later pairs along the nearest facets of hulls below the threshold,
+    looks for weak directions and bounds Q1 by circumscribed 4-edge cones first: on the pan (most
+    pairs just below the threshold) the same grasps come out as with none of these, with several
+    times fewer hulls of the 48 wrenches or of the 24 of the bound."""
     import toolkit.contacts.search as search
 
     def run(learn: int, bound: bool):
@@ -510,6 +512,8 @@ def test_learned_facets_skip_hulls_without_changing_the_grasps(monkeypatch):
 
         monkeypatch.setattr(search, "LEARN_PER_HULL", learn)
         monkeypatch.setattr(search, "BOUND_CONES", bound)
+        monkeypatch.setattr(search, "WEAK_SEEDS", 2 if bound else 0)
+        monkeypatch.setattr(search, "PRE_SEEDS", 1 if bound else 0)
         monkeypatch.setattr(search, "hull_nearest_facets", counted)
         out = [run_query("pan", seed=s, stages="contacts") for s in (0, 3)]
         monkeypatch.undo()
@@ -519,6 +523,31 @@ def test_learned_facets_skip_hulls_without_changing_the_grasps(monkeypatch):
     grasps_on, hulls_on = run(search.LEARN_PER_HULL, True)
     assert grasps_on == grasps_off
     assert hulls_on * 3 <= hulls_off, (hulls_on, hulls_off)
+
+
+def test_weak_directions_prove_q1_below_the_threshold_and_only_then():
+    """weak_directions returns unit directions along which W's support is below the threshold,
+    so never for a grasp whose Q1 reaches it; seeded by the circumscribed bound's nearest facets
+    it finds one for most grasps just below the threshold."""
+    rng = np.random.default_rng(21)
+    found = tried = 0
+    for _ in range(200):
+        p, n = ellipsoid_contacts(rng)
+        W = primitive_wrenches(p, n, MU, 8, CENTRE, 0.15)
+        if not strict_force_closure(W):
+            continue
+        q = hull_epsilon(W)
+        _, seeds, _ = hull_nearest_facets(primitive_wrenches(p, n, MU * np.sqrt(2.0), 4, CENTRE, 0.15), 2)
+        assert len(weak_directions(W, seeds, 0.999 * q)) == 0
+        weak = weak_directions(W, seeds, 1.05 * q, k=5)
+        tried += 1
+        if len(weak):
+            found += 1
+            assert len(weak) <= 5 and np.allclose(np.linalg.norm(weak, axis=1), 1.0)
+            support = (W @ weak.T).max(axis=0)
+            assert np.all(support < 1.05 * q) and np.all(support >= q - 1e-12) and np.all(np.diff(support) >= 0)
+    assert tried >= 30 and found >= 0.5 * tried, (found, tried)
+    assert len(weak_directions(W[:16], seeds, 1.0)) == 0  # too few wrenches for a subset
 
 
 def test_circumscribed_four_edge_cones_bound_q1_from_above():

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .metric import FerrariCanny, hull_nearest_facets, primitive_wrenches, strict_force_closure
+from .metric import FerrariCanny, hull_nearest_facets, primitive_wrenches, strict_force_closure, weak_directions
 from .types import Cloud, Grasp, Triplets
 
 SCREEN_CHUNK = 4096  # pairs screened per vectorised block
@@ -24,6 +24,11 @@ LEARN_PER_HULL = 16
 LEARN_MAX = 128
 #: pairs past the gate get the Q1 of circumscribed 4-edge cones (an upper bound) before the hull
 BOUND_CONES = True
+#: ... and when that bound passes, weak directions are looked for along this many of its
+#: nearest facets (:func:`weak_directions`) before the exact hull is built
+WEAK_SEEDS = 2
+#: ... and before the bound, along this many of the learned normals the pair reaches least along
+PRE_SEEDS = 1
 
 
 @dataclass
@@ -32,6 +37,7 @@ class SearchCounts:
     fc_pairs: int = 0  # pairs in force closure with quality >= threshold (handed on)
     hulls: int = 0  # qhull hulls of the cone wrenches built (exact Q1)
     bound_hulls: int = 0  # qhull hulls of the circumscribed 4-edge cones built (upper bounds of Q1)
+    weak_found: int = 0  # pairs rejected by a weak direction (no exact hull needed)
     search_s: float = 0.0  # time spent in this search (metric + bookkeeping)
 
 
@@ -68,8 +74,12 @@ def candidate_grasps(
     nearer the origin than the threshold: along such a normal the pair's Q1 is at most its
     wrenches' support, so a later pair that reaches no farther along one of them is rejected
     without a hull (an object whose grasps share a weak direction, like the pan's, needs a few
-    hulls instead of a hundred; the grasps found are the same).  Other metrics are evaluated
-    pair by pair.
+    hulls instead of a hundred; the grasps found are the same).  Before either hull, a pair is
+    also rejected when a weak direction is found for it (:func:`weak_directions`: the hull of its
+    16 wrenches reaching farthest along a seed lends facet normals, and along one of them no
+    wrench reaches the threshold), seeded first by the learned normal it reaches least along,
+    then by the bound's nearest facets: on the pan this leaves 2 hulls and 4 bounds per query
+    instead of 5 and 14, and the same grasps.  Other metrics are evaluated pair by pair.
 
     ``exclude(triplets)``, when given, is asked before each block for a bool mask of the
     triplets that can no longer be part of a grasp (their hand's IK failed): their pairs
@@ -148,16 +158,30 @@ def candidate_grasps(
                     if exclude is not None and (exclude(tr)[a] or exclude(tl)[b]):
                         continue  # a hand's IK failed for this triplet since the block was screened
                     W = np.concatenate([Wr[a], Wl[b]])
-                    if n_learned and float((W @ learned[: min(n_learned, LEARN_MAX)].T).max(axis=0).min()) < thr:
-                        continue  # as weak as a grasp already rejected, along one of its facets
+                    if n_learned:
+                        L = learned[: min(n_learned, LEARN_MAX)]
+                        along = (W @ L.T).max(axis=0)
+                        if float(along.min()) < thr:
+                            continue  # as weak as a grasp already rejected, along one of its facets
                     if not strict_force_closure(W):
                         continue
+                    if n_learned and PRE_SEEDS:
+                        weak = weak_directions(W, L[np.argsort(along, kind="stable")[:PRE_SEEDS]], thr, k=LEARN_PER_HULL)
+                        if len(weak):
+                            counts.weak_found += 1
+                            learn(weak)
+                            continue
                     if bound_cones and n_learned:  # (an object whose first hull passes never pays for it)
                         counts.bound_hulls += 1
                         C = bound_wrenches(np.concatenate([tr.idx[a], tl.idx[b]]))
                         bound, near, dist = hull_nearest_facets(C, LEARN_PER_HULL)
                         if bound < thr:
                             learn(near[dist < thr])
+                            continue
+                        weak = weak_directions(W, near[:WEAK_SEEDS], thr, k=LEARN_PER_HULL)
+                        if len(weak):  # Q1 < thr for certain: no exact hull
+                            counts.weak_found += 1
+                            learn(weak)
                             continue
                     counts.hulls += 1
                     value, near, dist = hull_nearest_facets(W, LEARN_PER_HULL)
