@@ -120,19 +120,25 @@ def hull_nearest_facets(W: np.ndarray, k: int) -> tuple[float, np.ndarray, np.nd
     return value, equations[near, :-1], d[near]
 
 
-def weak_directions(W: np.ndarray, seeds: np.ndarray, threshold: float, top: int = 16, k: int = 16) -> np.ndarray:
+def weak_directions(
+    W: np.ndarray, seeds: np.ndarray, threshold: float, tops: tuple[int, ...] = (16,), k: int = 16
+) -> np.ndarray:
     """Up to ``k`` unit directions (m, 6) along which no wrench of W reaches ``threshold``,
     weakest first; empty if none is found.  One is enough to show that Q1(W) is below the
     threshold (Q1 is the least support over all directions).
 
-    For each seed direction, the hull of the ``top`` wrenches that reach farthest along it
-    (16 of 48: a tenth of the cost of the full hull) lends its facet normals, and the support
+    For each subset size in ``tops`` and each seed direction, the hull of that many wrenches
+    reaching farthest along the seed (16 of 48: a tenth of the cost of the full hull) lends its
+    facet normals, and the support
     of all of W is measured along them.  Seeded with the nearest facets of the circumscribed
     4-edge bound, this found such a direction for 100 of the 105 pan grasps whose hull was
     below 0.03 after the bound had passed, in 0.37 ms against the hull's 3.5 ms."""
-    if len(W) > top:
-        for u0 in seeds:
-            eq = _hull_equations(W[np.argpartition(-(W @ u0), top)[:top]])
+    reach = [-(W @ u0) for u0 in seeds]
+    for top in tops:
+        if len(W) <= top:
+            continue
+        for r in reach:
+            eq = _hull_equations(W[np.argpartition(r, top)[:top]])
             if eq is None:
                 continue
             support = (W @ eq[:, :-1].T).max(axis=0)

@@ -29,6 +29,8 @@ BOUND_CONES = True
 WEAK_SEEDS = 2
 #: ... and before the bound, along this many of the learned normals the pair reaches least along
 PRE_SEEDS = 1
+#: subset sizes weak directions are looked for with, smallest (cheapest) first
+WEAK_TOPS = (12, 16)
 
 
 @dataclass
@@ -166,7 +168,7 @@ def candidate_grasps(
                     if not strict_force_closure(W):
                         continue
                     if n_learned and PRE_SEEDS:
-                        weak = weak_directions(W, L[np.argsort(along, kind="stable")[:PRE_SEEDS]], thr, k=LEARN_PER_HULL)
+                        weak = weak_directions(W, L[np.argsort(along, kind="stable")[:PRE_SEEDS]], thr, WEAK_TOPS, LEARN_PER_HULL)
                         if len(weak):
                             counts.weak_found += 1
                             learn(weak)
@@ -178,7 +180,7 @@ def candidate_grasps(
                         if bound < thr:
                             learn(near[dist < thr])
                             continue
-                        weak = weak_directions(W, near[:WEAK_SEEDS], thr, k=LEARN_PER_HULL)
+                        weak = weak_directions(W, near[:WEAK_SEEDS], thr, WEAK_TOPS, LEARN_PER_HULL)
                         if len(weak):  # Q1 < thr for certain: no exact hull
                             counts.weak_found += 1
                             learn(weak)
