@@ -203,3 +203,16 @@ def test_the_mask_shell_is_reached_by_a_pinch():
     for rows, sign in ((slice(0, 3), 1.0), (slice(3, 6), -1.0)):
         d = g.normals[rows] @ (sign * axis)
         assert d[0] > 0.2 and (d[1:] < -0.2).all(), d
+
+
+def test_bench_ik_checks_collisions_and_reports_whole_system_queries():
+    """bench ik takes candidates until one is within 5 mm and collision-free (as the IK stage),
+    and pairs each right target with the next left one for the whole-system figures."""
+    from toolkit.bench import bench_ik
+
+    (row,) = bench_ik(["analytic"], n_targets=6, seed=2)
+    assert row["n"] == 6 and row["system_n"] == 3
+    assert row["success"] == 1.0 and row["system_success"] == 1.0  # reachable by construction
+    assert row["collided"] >= 0 and row["check_ms"] > 0 and row["median_ms"] > 0
+    assert row["system_median_ms"] > 0
+    assert row["mean_error_mm"] <= 5.0

@@ -180,7 +180,11 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
     Reachable targets: forward kinematics of random configurations whose palm lies near the
     object's workspace point (the arm by analytic IK of a random palm pose there, fingers at
     random in their middle range), kept only when collision-free in the PyBullet world.
-    A solve counts only if PyBullet's own forward kinematics puts every fingertip within 5 mm.
+    As in the IK stage, the solver's candidates are taken in turn until one has every fingertip
+    within 5 mm by PyBullet's own forward kinematics and is collision-free (``collided``: the
+    candidates within 5 mm that collided); ``median_ms`` is the solver's time until then,
+    ``check_ms`` that of those checks.  ``system_*``: whole-system queries, a right target and the next (left)
+    one solved in turn, both needed (the time is the sum).
     With ``catalog``, also the force-closure grasps found on the catalog objects (a solution
     is not known to exist there)."""
     from .registry import IK
@@ -223,30 +227,52 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
         for target_set, targets in sets.items():
             for name in solvers:
                 solver = IK.build(name)
-                ok, times, errs, iters = 0, [], [], []
+                good, times, checks, errs, iters, collided = [], [], [], [], [], 0
                 for j, tg in enumerate(targets):
+                    # as the IK stage does: the solver's candidates in turn until one is within
+                    # 5 mm by PyBullet's FK and collision-free; the solver's time and the checks'
+                    # time are kept apart
                     pb = SideProblem(kin, tg, home.copy(), solver.config.orientation_weight_m)
-                    t0 = time.perf_counter()
-                    x = next(iter(solver.solve(pb, home[pb.dofs], np.random.default_rng(seed + j), world=stages)), None)
-                    times.append(time.perf_counter() - t0)
+                    gen = iter(solver.solve(pb, home[pb.dofs], np.random.default_rng(seed + j), world=stages))
+                    t_solve = t_check = 0.0
+                    good.append(False)
+                    while True:
+                        t0 = time.perf_counter()
+                        x = next(gen, None)
+                        t1 = time.perf_counter()
+                        t_solve += t1 - t0
+                        if x is None:
+                            break
+                        q = stages.to_model(pb.full(x))
+                        pts = world.contact_points(q)
+                        err = max(np.linalg.norm(pts[(tg.side, f)] - tg.points[i]) for i, f in enumerate(("thumb", "index", "middle")))
+                        hit = err <= 0.005 and world.in_collision(q)
+                        t_check += time.perf_counter() - t1
+                        collided += hit
+                        if err <= 0.005 and not hit:
+                            good[-1] = True
+                            errs.append(err)
+                            break
+                    times.append(t_solve)
+                    checks.append(t_check)
                     iters.append(pb.iterations)
-                    if x is None:
-                        continue
-                    pts = world.contact_points(stages.to_model(pb.full(x)))
-                    err = max(np.linalg.norm(pts[(tg.side, f)] - tg.points[i]) for i, f in enumerate(("thumb", "index", "middle")))
-                    if err <= 0.005:
-                        ok += 1
-                        errs.append(err)
+                # whole-system queries: consecutive (right, left) targets, both hands solved in turn
+                pairs = [(k, k + 1) for k in range(0, len(targets) - 1, 2) if (targets[k].side, targets[k + 1].side) == ("right", "left")]
                 rows.append(
                     {
                         "targets": target_set,
                         "solver": name,
                         "n": len(targets),
-                        "success": ok / max(len(targets), 1),
+                        "success": sum(good) / max(len(targets), 1),
+                        "collided": collided,
                         "median_ms": float(np.median(times) * 1e3),
+                        "check_ms": float(np.median(checks) * 1e3),
                         "p90_ms": float(np.percentile(times, 90) * 1e3),
                         "mean_error_mm": float(np.mean(errs) * 1e3) if errs else float("nan"),
                         "iterations_median": float(np.median(iters)),
+                        "system_n": len(pairs),
+                        "system_success": sum(good[a] and good[b] for a, b in pairs) / max(len(pairs), 1),
+                        "system_median_ms": float(np.median([times[a] + times[b] for a, b in pairs]) * 1e3) if pairs else float("nan"),
                     }
                 )
     return rows

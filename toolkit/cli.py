@@ -329,7 +329,7 @@ def bench_ik(
             _fail(f"--solvers: unknown IK solver {n!r}; known: {', '.join(IK.names())}")
     with stdout_to_stderr(as_json):
         rows = run(names, targets, seed, catalog)
-    _emit(rows, as_json, f"IK per hand ({targets} reachable targets, success = PyBullet FK within 5 mm)")
+    _emit(rows, as_json, f"IK per hand ({targets} reachable targets, success = PyBullet FK within 5 mm and no collision; system_*: both hands of a whole-system query)")
 
 
 @bench_app.command("runner")
