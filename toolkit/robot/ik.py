@@ -64,6 +64,7 @@ class SideProblem:
         self.inward = -self.targets.normals / np.linalg.norm(self.targets.normals, axis=1, keepdims=True)
         self.lo = self.kin.lower[self.dofs]
         self.hi = self.kin.upper[self.dofs]
+        self._errors_of: tuple = (None, None)  # (x.tobytes(), errors(x)) of the last call
 
     def full(self, x: np.ndarray) -> np.ndarray:
         q = self.q_base.copy()
@@ -101,7 +102,16 @@ class SideProblem:
         return len(r) <= 18 or float(r[18:].max()) < CLEAR_TOL_M * (self.clearance.weight if self.clearance else 1.0)
 
     def errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(position error per finger (3,) m, pad angle per finger (3,) degrees)."""
+        """(position error per finger (3,) m, pad angle per finger (3,) degrees).  The last
+        answer is kept: a solver's convergence test, :meth:`note` and :meth:`ok` ask for the
+        same x in turn."""
+        key = x.tobytes()
+        if key == self._errors_of[0]:
+            return self._errors_of[1]
+        self._errors_of = (key, self._errors(x))
+        return self._errors_of[1]
+
+    def _errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self.kin.update(self.full(x))
         oMf = self.kin.data.oMf
         P = np.array([oMf[f].translation for f in self.fids])
@@ -384,8 +394,7 @@ class AnalyticPalmLM(_Solver):
     def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
         import ur_analytic_ik
 
-        X, Y = _ur_frames(pb.kin, pb.side)
-        Xi, Yi = np.linalg.inv(X), np.linalg.inv(Y)
+        Xi, Yi = _ur_frames(pb.kin, pb.side, inverse=True)
         for fingers, T_w3_goal in hand_goals(pb, self.config.database_matches):
             sols = ur_analytic_ik.ur5.inverse_kinematics(Xi @ T_w3_goal @ Yi)
             if len(sols) == 0:
@@ -522,9 +531,15 @@ def _preshapes(kin: Kinematics, side: str) -> list[tuple[np.ndarray, np.ndarray,
     return _PRESHAPES[key]
 
 
-def _ur_frames(kin: Kinematics, side: str) -> tuple[np.ndarray, np.ndarray]:
+def _ur_frames(kin: Kinematics, side: str, inverse: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """X, Y with T_world_wrist3(q) = X @ FK_ur5_dh(q_arm) @ Y (fitted once from the model at q = 0
-    and q = 0.3 per joint; ur-analytic-ik uses the standard DH base and flange frames)."""
+    and q = 0.3 per joint; ur-analytic-ik uses the standard DH base and flange frames); with
+    ``inverse``, their inverses (kept too)."""
+    if inverse:
+        key = (kin.urdf, side, "inverse")
+        if key not in _UR_FRAMES:
+            _UR_FRAMES[key] = tuple(np.linalg.inv(T) for T in _ur_frames(kin, side))
+        return _UR_FRAMES[key]
     key = (kin.urdf, side)
     if key not in _UR_FRAMES:
         import ur_analytic_ik
