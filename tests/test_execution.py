@@ -63,6 +63,39 @@ def test_balanced_forces_carry_the_weight_inside_the_cones():
     assert normal.sum() >= 5.0 / 0.2 - 1e-6  # the friction must carry the whole weight
 
 
+def test_realised_grip_lp_needs_no_more_torque_of_the_one_joint_grip():
+    """With ``push``, the distribution minimises the torque the one-joint realisation needs (the
+    pushing joint's limit, margin included): never more than the distribution that minimises
+    the joint torques alone needs of it, and it still carries the weight."""
+    rng = np.random.default_rng(4)
+    ang = np.linspace(0.0, 2 * np.pi, 7)[:-1]
+    pts = np.c_[0.1 * np.cos(ang), 0.1 * np.sin(ang), 0.02 * rng.normal(size=6)]
+    inward = -pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    load = np.array([0.0, 0.0, 6.0])
+    better = 0
+    for _ in range(10):
+        jac = [0.05 * rng.normal(size=(3, 4)) for _ in range(6)]
+        push = []
+        for J, u in zip(jac, inward):
+            lv = J.T @ u
+            j = int(np.argmax(np.abs(lv)))
+            push.append((j, float(lv[j]), 1.5))
+
+        def realisation(forces):
+            out = 0.0
+            for (j, lever, m), J, f, u in zip(push, jac, forces, inward):
+                out = max(out, m * max(abs(lever) * max(f @ u, 0.0), np.sign(lever) * float(J[:, j] @ f)), np.abs(J.T @ f).max())
+            return out
+
+        plain, _ = balanced_grip_forces(pts, inward, np.zeros(3), load, 0.4, 1.0, jac)
+        aware, t = balanced_grip_forces(pts, inward, np.zeros(3), load, 0.4, 1.0, jac, push=push)
+        assert np.allclose(aware.sum(axis=0), load, atol=1e-6)
+        assert t == pytest.approx(realisation(aware), rel=1e-6, abs=1e-9)
+        assert realisation(aware) <= realisation(plain) + 1e-9
+        better += realisation(aware) < 0.95 * realisation(plain)
+    assert better >= 3
+
+
 def test_no_balanced_forces_without_force_closure():
     # all contacts push the same way: nothing balances them
     pts = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.05, 0.0]])

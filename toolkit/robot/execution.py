@@ -110,6 +110,13 @@ class ExecutionConfig(BaseModel):
         "(linear program); equal: every fingertip pushes min_grip_force_n along the inward surface normal",
     )
     grip_safety: float = Field(2.0, ge=1, description="balanced grip: the forces would hold with friction mu / this")
+    # Measured on the 24 queries of the duck, bunny, mask, package, football and rugby ball
+    # (seeds 0-3, every stage): 11 lifted with "joints", 12 with "realised" (the bunny's seed 3);
+    # on random hands the realisation needs 13% less torque (median) with "realised".
+    grip_lp: Literal["joints", "realised"] = Field(
+        "realised", description="balanced grip: the forces minimise the largest joint torque |J^T f| (joints) or also "
+        "the pushing joint's torque limit the one-joint realisation needs, margin included (realised)",
+    )
     min_grip_force_n: float = Field(3.0, gt=0, description="normal force of every fingertip at least this")
     finger_torque_nm: float = Field(
         ALLEGRO_TORQUE_NM, gt=0, description="most torque of a finger joint (Allegro: 0.7); the grip is scaled to it"
@@ -393,6 +400,7 @@ def _tangents(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def balanced_grip_forces(
     points: np.ndarray, inward: np.ndarray, com: np.ndarray, load: np.ndarray, mu: float, min_normal: float,
     jacobians: list[np.ndarray] | None = None, edges: int = 8,
+    push: list[tuple[int, float, float] | None] | None = None,
 ) -> tuple[np.ndarray, float] | None:
     """Contact forces (k,3) that together exert ``load`` ((3,) N, e.g. the weight upwards) on the
     object with no net torque about ``com``, each inside its friction cone of coefficient ``mu``
@@ -403,7 +411,13 @@ def balanced_grip_forces(
     ``|J_i^T f_i|`` over all joints is minimised (then the sum of normal forces, a little);
     returns (forces, that largest torque in N m).  Without, the smallest sum of normal forces;
     returns (forces, 0).  None when no distribution exists (no force closure with that ``mu``,
-    collinear contacts)."""
+    collinear contacts).
+
+    ``push`` (with ``jacobians``): per contact, None or (j, lever, margin) for a finger that
+    squeezes with its joint j alone (:func:`plan_grip`): that joint's torque limit must then be
+    ``margin`` times the larger of ``|lever|`` times the normal force and the torque the whole
+    force needs of it, and the largest of those counts too: the distribution the one-joint
+    grip can realise with the least torque."""
     from scipy.optimize import linprog
 
     k = len(points)
@@ -434,13 +448,17 @@ def balanced_grip_forces(
         A_ub = [np.concatenate([r_, [0.0]]) for r_ in rows]
         for i, J in enumerate(jacobians):
             T = J.T @ E[:, i * edges : (i + 1) * edges]  # (m_i, edges)
-            for sign in (1.0, -1.0):
-                for j in range(T.shape[0]):
-                    row = np.zeros(n + 1)
-                    row[i * edges : (i + 1) * edges] = sign * T[j]
-                    row[-1] = -1.0
-                    A_ub.append(row)
-                    b_ub.append(0.0)
+            extra = []
+            if push is not None and push[i] is not None:
+                j, lever, margin = push[i]
+                # margin |lever| n_i <= t (n_i = sum of the edge weights) and margin sign J_j . f_i <= t
+                extra = [margin * abs(lever) * np.ones(edges), margin * np.sign(lever) * T[j]]
+            for g in [sign * T[j] for sign in (1.0, -1.0) for j in range(T.shape[0])] + extra:
+                row = np.zeros(n + 1)
+                row[i * edges : (i + 1) * edges] = g
+                row[-1] = -1.0
+                A_ub.append(row)
+                b_ub.append(0.0)
         A_ub = np.array(A_ub)
         A_eq = np.hstack([A_eq, np.zeros((6, 1))])
     res = linprog(c, A_ub=A_ub, b_ub=np.array(b_ub), A_eq=A_eq, b_eq=b_eq, bounds=(0, None), method="highs")
@@ -503,7 +521,8 @@ def plan_grip(robot: _Robot, cfg: ExecutionConfig, q_grasp: np.ndarray, mesh, co
     """How the fingers squeeze at the grasp ``q_grasp``.
 
     Contact forces: with ``grip='balanced'``, the distribution of :func:`balanced_grip_forces`
-    that carries the weight inside friction cones of ``mu / safety``, the largest safety in
+    that carries the weight inside friction cones of ``mu / safety`` (with ``grip_lp='realised'``
+    the one whose realisation, below, needs the least torque), the largest safety in
     [1, ``grip_safety``] whose torques fit ``finger_torque_nm`` (bisection); with
     ``grip='equal'`` (or when no distribution exists even at safety 1), ``min_grip_force_n``
     along every inward normal.  Realisation with position motors: per finger, the one joint that
@@ -539,9 +558,12 @@ def plan_grip(robot: _Robot, cfg: ExecutionConfig, q_grasp: np.ndarray, mesh, co
     def needed(forces: np.ndarray) -> float:
         return max(float(push_torques(forces).max()), max(float(np.abs(J.T @ f).max()) for J, f in zip(jac, forces)))
 
+    realised = [(j, float(lv[j]), cfg.push_margin) if on else None for lv, j, on in zip(levers, push, pushes)]
+
     def solve(safety: float) -> np.ndarray | None:
         load = np.array([0.0, 0.0, mass_kg * GRAVITY_M_S2])
-        out = balanced_grip_forces(pts, inward, com, load, cfg.mu / safety, cfg.min_grip_force_n, jac)
+        out = balanced_grip_forces(pts, inward, com, load, cfg.mu / safety, cfg.min_grip_force_n, jac,
+                                   push=realised if cfg.grip_lp == "realised" else None)
         return None if out is None else out[0]
 
     forces, mode, safety = None, "equal", 1.0
