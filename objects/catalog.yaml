@@ -87,9 +87,9 @@ objects:
   ironmanmask:
     mesh: meshes/ironmanmask.obj
     source: "patch of an ellipsoid (semi-axes 0.135, 0.20, 0.165 m) with a mask outline and two eye slits, thickened to a 4 mm closed shell; objects/build_catalog.py"
-    description: "Face mask (Iron Man helmet faceplate kind) 0.25 wide x 0.30 tall x 0.125 deep, upright as worn, convex face towards -y, open concave back, two eye slits; resin shell, 0.45 kg; watertight thin-walled solid."
+    description: "Face mask (Iron Man helmet faceplate kind) 0.25 wide x 0.30 long x 0.125 deep, lying on its convex face like a bowl (rotated 90 deg about x from the file, which has it upright as worn: standing so it topples over in physics within 0.3 s), forehead towards -y, rim and open concave back up, two eye slits; resin shell, 0.45 kg; watertight thin-walled solid."
     scale: 1.0
-    rotation_rpy: [0.0, 0.0, 0.0]
+    rotation_rpy: [1.5707963267948966, 0.0, 0.0]
     mass_kg: 0.45
     friction: 0.4
   angrybird:

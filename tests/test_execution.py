@@ -143,6 +143,22 @@ def test_execute_rejects_bad_input():
             execute_grasp(w, q[None], mass_kg=0.0)
 
 
+def test_an_object_that_topples_while_settling_is_reported_not_at_rest():
+    """A tall thin slab standing on its narrow end falls over during the settle: the execution
+    says so (the grasp was planned on the standing pose), and a box that rests is not flagged."""
+    import trimesh
+
+    slab = trimesh.creation.box([0.3, 0.02, 0.4], transform=_at([0.0, 0.55, 0.3]) @ trimesh.transformations.rotation_matrix(0.25, [1, 0, 0]))
+    with World() as w:
+        w.load_object(slab, support=True, interior=False)
+        ex = execute_grasp(w, w.model.home[None], mass_kg=1.0, config=ExecutionConfig(settle_s=0.5, hold_s=0.0))
+        assert not ex.lifted and ex.reason.startswith("the object is not at rest on its support"), ex.reason
+    with World() as w:
+        w.load_object(_box(), support=True, interior=False)
+        ex = execute_grasp(w, w.model.home[None], mass_kg=1.0, config=ExecutionConfig(settle_s=0.5, hold_s=0.0))
+        assert not ex.lifted and "not at rest" not in ex.reason, ex.reason
+
+
 def _box():
     import trimesh
 

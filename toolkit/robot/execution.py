@@ -80,6 +80,11 @@ REST_GAP_M = 2e-4  # the dynamic body starts this far above the support
 HIDDEN_Z_M = -100.0  # the static collision mesh waits here during an execution
 LIFT_TOL_M = 0.005  # the lift's arm targets must put the palms this close to their raised poses
 SAMPLE_EVERY = 4  # steps between two measurements of the object relative to the hands
+#: while settling on its support (settle_s) the object must stay within these of where it was
+#: placed (the catalog's objects move 0.6-1.4 mm and at most 0.4 deg; a mask standing upright
+#: topples: 20 mm and 7 deg in 0.3 s)
+SETTLE_MOVE_TOL_M = 0.005
+SETTLE_TURN_TOL_DEG = 3.0
 WRENCH_AXES = ("+fx", "-fx", "+fy", "-fy", "+fz", "-fz", "+tx", "-tx", "+ty", "-ty", "+tz", "-tz")
 
 
@@ -888,10 +893,15 @@ def execute_grasp(
         s.setup()
         world.set_q(path[0])
         s.command(path[0])
+        placed_pos, placed_rot = s.object_pose()
         for _ in range(s.n_steps(cfg.settle_s)):
             s.step()
-        rest_pos, _ = s.object_pose()
+        rest_pos, rest_rot = s.object_pose()
         phases["settle"] = s.t
+        # an object that does not stay where it was placed (it topples, rolls off) is not the
+        # object the grasp was planned on
+        settle_move = float(np.linalg.norm(rest_pos - placed_pos))
+        settle_turn = float(np.degrees(np.arccos(np.clip((np.trace(placed_rot.T @ rest_rot) - 1.0) / 2.0, -1.0, 1.0))))
 
         # approach
         track = _Track(path, path_durations(model, path, cfg.arm_speed_rad_s, cfg.finger_speed_rad_s, cfg.timestep_s), cfg.ramp_s)
@@ -987,7 +997,10 @@ def execute_grasp(
     finally:
         q_final = s.teardown()
 
-    if lift_error > LIFT_TOL_M:
+    if settle_move > SETTLE_MOVE_TOL_M or settle_turn > SETTLE_TURN_TOL_DEG:
+        reason = (f"the object is not at rest on its support: it moved {settle_move * 1e3:.0f} mm and turned "
+                  f"{settle_turn:.0f} deg while settling, before the robot moved (the grasp was planned on its pose)")
+    elif lift_error > LIFT_TOL_M:
         reason = f"the arms cannot raise the palms {cfg.lift_m * 1e3:.0f} mm (kinematic error {lift_error * 1e3:.0f} mm)"
     elif disp > cfg.drop_tolerance_m:
         reason = f"object moved {disp * 1e3:.0f} mm relative to the hands (tolerance {cfg.drop_tolerance_m * 1e3:.0f} mm)"
