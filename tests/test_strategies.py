@@ -822,3 +822,7 @@ def test_cross_slice_fallback_passes():
     assert [p.config.split for p in SAMPLER.build({"name": "cross_slice", "pinch_pass": False}).fallbacks()] == ["robot"]
     assert [p.config.split for p in SAMPLER.build({"name": "cross_slice", "relaxed_min_axial_normal": None}).fallbacks()] == ["axis"]
     assert SAMPLER.build({"name": "cross_slice", "split": "axis", "relaxed_min_axial_normal": None}).fallbacks() == []
+    # the later passes draw finger points from fallback_neighbours levels around the thumb's
+    assert [p.config.neighbours for p in everything] == [1, 2, 2]
+    assert [p.config.neighbours for p in SAMPLER.build({"name": "cross_slice", "fallback_neighbours": None}).passes()] == [1, 1, 1]
+    assert [p.config.neighbours for p in SAMPLER.build({"name": "cross_slice", "neighbours": 3, "fallback_neighbours": 0}).passes()] == [3, 0, 0]

@@ -333,6 +333,14 @@ class CrossSliceSampler(_TripletSampler):
             "triplets (min_axial_normal > 0): the search goes straight to the pinch pass"
         )
 
+        # Measured with the pan (the one object left unreachable): with 1 neighbour its rim gave
+        # IK for 1 of 4 queries, with 2 for 4 of 4 (the index and middle side by side need
+        # 3.5 cm along the rim, more than the +-1 cm of one neighbouring slice).
+        fallback_neighbours: int | None = Field(
+            2, ge=0, description="with robot stages: the later passes (pinch, relaxed) draw finger points from this "
+            "many levels around the thumb's (None: neighbours)",
+        )
+
     def passes(self) -> list["CrossSliceSampler"]:
         """The samplers of the search's passes with robot stages, in order: this one (a copy
         that leaves thin walls to the pinch pass when there is one), then :meth:`fallbacks`.
@@ -347,13 +355,18 @@ class CrossSliceSampler(_TripletSampler):
         lim = self.config.relaxed_min_axial_normal
         if lim is None or lim >= self.config.min_axial_normal:
             return None
-        return CrossSliceSampler(self.config.model_copy(update={"min_axial_normal": lim, "pinch_pass": False}))
+        return CrossSliceSampler(self.config.model_copy(update={"min_axial_normal": lim, "pinch_pass": False, **self._wider()}))
+
+    def _wider(self) -> dict:
+        """The later passes' neighbours (``fallback_neighbours``)."""
+        nb = self.config.fallback_neighbours
+        return {} if nb is None else {"neighbours": nb}
 
     def pinch(self) -> "CrossSliceSampler | None":
         """The sampler of the search's pinch pass (``pinch_pass``), or None."""
         if not self.config.pinch_pass or self.config.split == "axis":
             return None
-        update = {"split": "axis", "min_axial_normal": -1.0, "relaxed_min_axial_normal": None, "pinch_pass": False}
+        update = {"split": "axis", "min_axial_normal": -1.0, "relaxed_min_axial_normal": None, "pinch_pass": False, **self._wider()}
         return CrossSliceSampler(self.config.model_copy(update=update))
 
     def fallbacks(self) -> list["CrossSliceSampler"]:
