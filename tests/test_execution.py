@@ -291,8 +291,9 @@ def test_fingers_that_cannot_push_into_the_surface_hold_their_angles(world, plan
 
 def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
     """Before planning, an IK solution whose fingertips cannot carry the weight with the rated
-    torque is skipped (at most screen_max_skips times); the one needing the least torque is kept
-    for the end of the search, which plans and executes it once unless a grasp was executed.
+    torque is skipped (at most screen_max_skips times); they are kept for the end of the search,
+    which plans them by torque, least first, and executes the first with a path, unless a grasp
+    was executed.
     The rugby ball's own mass passes; 40 kg does not."""
     import dataclasses
 
@@ -309,22 +310,36 @@ def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
     light = RobotStages(obj, pipe, default_description(), stages)
     result = GraspResult.start(obj, 0, stages)
     assert not light.skip_unheld(res.grasp, out, result)
-    assert light.fallback is None and "holding" not in result.notes
+    assert light.fallbacks == [] and "holding" not in result.notes
     heavy = RobotStages(dataclasses.replace(obj, mass_kg=40.0), pipe, default_description(), stages)
     assert heavy.skip_unheld(res.grasp, out, result) and heavy.skip_unheld(res.grasp, out, result)
     assert not heavy.skip_unheld(res.grasp, out, result)  # the cap: the next solution goes on
-    tau, grasp, kept = heavy.fallback
+    (tau, _, grasp, kept), second = heavy.fallbacks
     assert tau == pytest.approx(40.0 / obj.mass_kg * light.holding_torque(q), rel=1e-3)
     assert grasp is res.grasp and kept is out
     assert "2 IK solution(s) skipped" in result.notes["holding"]
-    # the end of a search with nothing executed: the kept solution is planned and executed once
+    # the end of a search with nothing executed: the kept solutions are planned in the order of
+    # their torque until one has a path, which is executed (here the first has none)
+    out2 = IKOutcome(True, q + 0.0, 0.001, 1)
+    heavy.fallbacks = [(tau, 1, grasp, out), (0.5 * tau, 2, grasp, out2)]
     ran = []
-    heavy.plan_and_execute = lambda o, r, t, p: ran.append(o) or False
+
+    def plan_and_execute(o, r, t, p):
+        ran.append(o)
+        heavy.stop = len(ran) == 2  # the second one planned: it was executed
+        return False
+
+    heavy.plan_and_execute = plan_and_execute
     assert heavy.try_fallback(result, None, None) is res.grasp
-    assert ran == [out] and result.ik["q"] == [float(v) for v in q] and heavy.fallback is None
-    assert heavy.try_fallback(result, None, None) is None and len(ran) == 1
-    heavy.fallback, heavy.stop = (tau, grasp, kept), True  # something was executed: nothing to do
-    assert heavy.try_fallback(result, None, None) is None and len(ran) == 1
+    assert ran == [out2, out] and heavy.fallbacks == []
+    assert heavy.try_fallback(result, None, None) is None and len(ran) == 2
+    heavy.stop, ran[:] = False, []
+    heavy.fallbacks = [(tau, 1, grasp, out), (2 * tau, 2, grasp, out2)]
+    heavy.plan_and_execute = lambda o, r, t, p: ran.append(o) or False  # no path for either
+    assert heavy.try_fallback(result, None, None) is res.grasp
+    assert ran == [out, out2] and result.ik["q"] == [float(v) for v in q]  # reported: the least torque
+    heavy.fallbacks, heavy.stop = [(tau, 1, grasp, out)], True  # something was executed: nothing to do
+    assert heavy.try_fallback(result, None, None) is None and len(ran) == 2
     off = RobotStages(dataclasses.replace(obj, mass_kg=40.0), resolve_pipeline({"execution": {"screen_holding": False}}),
                       default_description(), stages)
     assert not off.skip_unheld(res.grasp, out, result)

@@ -98,7 +98,7 @@ class RobotStages:
         self.unheld = 0  # IK solutions skipped because the fingers cannot carry the weight there
         self._exec_robot = None
         self._held: tuple[bytes, float] | None = None  # the last holding_torque: (q's bytes, N m)
-        self.fallback = None  # (holding torque, grasp, IKOutcome) of the best skipped solution
+        self.fallbacks: list = []  # (holding torque, order, grasp, IKOutcome) of each skipped solution
         self.frames: list = []
         self.order = IKWorld.create(self.world, self.model, self.kin)
         self.clearance = {}
@@ -281,22 +281,28 @@ class RobotStages:
 
     def try_fallback(self, result, timings, prog):
         """When the search ended without an execution and the holding screen skipped IK
-        solutions: plan and execute the one needing the least finger torque (its lift is the
-        physical verdict).  Returns its grasp, or None when there is none."""
-        if self.stop or self.fallback is None:
+        solutions: plan them in the order of the finger torque they need, least first, and
+        execute the first that has a path (its lift is the physical verdict).  Returns its
+        grasp (or, when none has a path, the one needing the least torque), None when there was
+        none.  (A rare reachable grasp, like the pan's, is not lost because another one's final
+        approach collides.)"""
+        if self.stop or not self.fallbacks:
             return None
-        _, grasp, out = self.fallback
-        self.fallback = None
+        kept, self.fallbacks = sorted(self.fallbacks, key=lambda f: f[:2]), []
+        for _, _, grasp, out in kept:
+            result.ik = self.ik_record(out)
+            self.plan_and_execute(out, result, timings, prog)
+            if self.stop:
+                return grasp
+        _, _, grasp, out = kept[0]
         result.ik = self.ik_record(out)
-        self.plan_and_execute(out, result, timings, prog)
         return grasp
 
     def skip_unheld(self, grasp, out: IKOutcome, result) -> bool:
         """With execution asked for and ``screen_holding`` on: True (skip this candidate) when the
         fingertips at the IK solution ``out`` cannot carry the object's weight with the rated
         finger torque (:func:`~toolkit.robot.execution.holding_torque`), at most
-        ``screen_max_skips`` times.  The skipped solution needing the least torque is kept for
-        :meth:`try_fallback`."""
+        ``screen_max_skips`` times.  The skipped solutions are kept for :meth:`try_fallback`."""
         cfg = self.exec_config
         if cfg is None or not cfg.screen_holding or self.unheld >= cfg.screen_max_skips:
             return False
@@ -304,11 +310,10 @@ class RobotStages:
         if tau <= cfg.finger_torque_nm:
             return False
         self.unheld += 1
-        if self.fallback is None or tau < self.fallback[0]:
-            self.fallback = (tau, grasp, out)
+        self.fallbacks.append((tau, self.unheld, grasp, out))
         result.notes["holding"] = (
             f"{self.unheld} IK solution(s) skipped: the fingertips cannot carry {self.mass_kg:g} kg with "
-            f"{cfg.finger_torque_nm:g} N m per finger joint (least needed {self.fallback[0]:.2f} N m)"
+            f"{cfg.finger_torque_nm:g} N m per finger joint (least needed {min(f[0] for f in self.fallbacks):.2f} N m)"
         )
         return True
 
