@@ -78,7 +78,7 @@ def candidate_grasps(
     without a hull (an object whose grasps share a weak direction, like the pan's, needs a few
     hulls instead of a hundred; the grasps found are the same).  Before either hull, a pair is
     also rejected when a weak direction is found for it (:func:`weak_directions`: the hull of its
-    16 wrenches reaching farthest along a seed lends facet normals, and along one of them no
+    12 (then 16) wrenches reaching farthest along a seed lends facet normals, and along one of them no
     wrench reaches the threshold), seeded first by the learned normal it reaches least along,
     then by the bound's nearest facets: on the pan this leaves 2 hulls and 4 bounds per query
     instead of 5 and 14, and the same grasps.  Other metrics are evaluated pair by pair.
