@@ -70,18 +70,21 @@ def candidate_grasps(
     For the Ferrari-Canny metric with torques about the object, the support function
     of every triplet's cone wrenches is computed once, so the upper bound of Q1 for all
     pairs of a level pair is one vectorised max/min; only pairs whose bound reaches the
-    threshold get the exact gate, then (once a hull has been below the threshold) the Q1 of
-    circumscribed 4-edge cones (24 wrenches, an upper bound at a fifth of the hull's cost), then
-    a hull.  A hull below the threshold (either kind) lends the screen the normals of its facets
-    nearer the origin than the threshold: along such a normal the pair's Q1 is at most its
+    threshold get the exact gate, then the Q1 of circumscribed 4-edge cones (24 wrenches, an
+    upper bound at a fifth of the hull's cost), then a hull.  A hull below the threshold
+    (either kind) lends the screen the normals of its facets nearer the origin than the
+    threshold: along such a normal the pair's Q1 is at most its
     wrenches' support, so a later pair that reaches no farther along one of them is rejected
     without a hull (an object whose grasps share a weak direction, like the pan's, needs a few
     hulls instead of a hundred; the grasps found are the same).  Before either hull, a pair is
     also rejected when a weak direction is found for it (:func:`weak_directions`: the hull of its
     12 (then 16) wrenches reaching farthest along a seed lends facet normals, and along one of them no
     wrench reaches the threshold), seeded first by the learned normal it reaches least along,
-    then by the bound's nearest facets: on the pan this leaves 2 hulls and 4 bounds per query
-    instead of 5 and 14, and the same grasps.  Other metrics are evaluated pair by pair.
+    then by the bound's nearest facets (once a hull has been below the threshold: a first pair
+    that passes its bound is most often accepted).  On the pan this leaves 1.2 hulls and 5.3
+    bounds per query (means over 30 seeds) instead of 4.6 and 15.2, and the same grasps; a first
+    pair rejected by its bound (the pan's, 5 times in 6) costs no hull of 48 wrenches.  Other
+    metrics are evaluated pair by pair.
 
     ``exclude(triplets)``, when given, is asked before each block for a bool mask of the
     triplets that can no longer be part of a grasp (their hand's IK failed): their pairs
@@ -173,14 +176,17 @@ def candidate_grasps(
                             counts.weak_found += 1
                             learn(weak)
                             continue
-                    if bound_cones and n_learned:  # (an object whose first hull passes never pays for it)
+                    if bound_cones:  # (also on the first pair: a marginal object's first pair is most
+                        # often rejected by this bound, at less than the exact hull's cost)
                         counts.bound_hulls += 1
                         C = bound_wrenches(np.concatenate([tr.idx[a], tl.idx[b]]))
                         bound, near, dist = hull_nearest_facets(C, LEARN_PER_HULL)
                         if bound < thr:
                             learn(near[dist < thr])
                             continue
-                        weak = weak_directions(W, near[:WEAK_SEEDS], thr, WEAK_TOPS, LEARN_PER_HULL)
+                        # (not on a first pair that passes its bound: it is most often accepted, and
+                        # the search would only add to its cost)
+                        weak = weak_directions(W, near[:WEAK_SEEDS], thr, WEAK_TOPS, LEARN_PER_HULL) if n_learned else ()
                         if len(weak):  # Q1 < thr for certain: no exact hull
                             counts.weak_found += 1
                             learn(weak)
