@@ -77,6 +77,17 @@ def test_same_seed_same_answer(name, setup):
     assert a is not None and np.array_equal(a, b)
 
 
+def test_analytic_with_the_arm_precheck_solves_the_same_targets(setup):
+    """``arm_precheck`` (a self-collision query of each analytic arm solution before LM) only
+    skips starts: the reachable targets are solved with it too."""
+    kin, home, stages, targets = setup
+    solver = IK.build({"name": "analytic", "arm_precheck": True})
+    for tg in targets:
+        pb = SideProblem(kin, tg, home.copy(), solver.config.orientation_weight_m)
+        x = next(iter(solver.solve(pb, home[pb.dofs], np.random.default_rng(0), world=stages)), None)
+        assert x is not None and pb.ok(x, solver.config)
+
+
 def test_unreachable_target_yields_nothing(setup):
     kin, home, stages, targets = setup
     far = targets[0].__class__(targets[0].side, targets[0].points + np.array([3.0, 0.0, 0.0]), targets[0].normals)

@@ -348,3 +348,19 @@ def test_self_collision_prefilter_keeps_every_offending_pair(world, margin):
         assert got == want, (i, got ^ want)
         n_hit += bool(want)
     assert 30 < n_hit < 270, n_hit
+
+
+def test_set_q_writes_unless_pybullet_holds_q_already(world):
+    """set_q skips the write (30 us) when PyBullet holds q already; after forget_q, which the
+    execution calls at every physics step, it writes again whatever q is."""
+    q = np.asarray(world.model.home, dtype=float).copy()
+    q[0] += 0.3
+    world.set_q(q)
+    j = world._q_index[0]
+    p.resetJointState(world.robot, j, q[0] + 0.5, physicsClientId=world.client)  # moved behind its back
+    world.set_q(q)
+    assert p.getJointState(world.robot, j, physicsClientId=world.client)[0] == pytest.approx(q[0] + 0.5)
+    world.forget_q()
+    world.set_q(q)
+    assert p.getJointState(world.robot, j, physicsClientId=world.client)[0] == pytest.approx(q[0])
+    assert not world.in_collision(world.model.home)

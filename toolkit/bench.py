@@ -184,7 +184,8 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
     within 5 mm by PyBullet's own forward kinematics and is collision-free (``collided``: the
     candidates within 5 mm that collided); ``median_ms`` is the solver's time until then,
     ``check_ms`` that of those checks.  ``system_*``: whole-system queries, a right target and the next (left)
-    one solved in turn, both needed (the time is the sum).
+    one solved in turn, both needed (the time is the sum: ``system_median_ms`` the solvers',
+    ``system_checked_ms`` with the checks).
     With ``catalog``, also the force-closure grasps found on the catalog objects (a solution
     is not known to exist there)."""
     from .registry import IK
@@ -273,6 +274,9 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
                         "system_n": len(pairs),
                         "system_success": sum(good[a] and good[b] for a, b in pairs) / max(len(pairs), 1),
                         "system_median_ms": float(np.median([times[a] + times[b] for a, b in pairs]) * 1e3) if pairs else float("nan"),
+                        # with the PyBullet checks of the candidates (FK and collisions): what a query costs
+                        "system_checked_ms": float(np.median([times[a] + checks[a] + times[b] + checks[b] for a, b in pairs]) * 1e3)
+                        if pairs else float("nan"),
                     }
                 )
     return rows

@@ -813,6 +813,7 @@ class _Session:
 
     def step(self) -> None:
         p.stepSimulation(**self.k)
+        self.w.forget_q()  # the joints have moved: the next set_q writes all of them
         self.steps += 1
         if self.record and self.steps % self.frame_every == 0:
             self.snapshot()

@@ -23,6 +23,7 @@ from typing import Literal
 
 import numpy as np
 from pydantic import Field
+from scipy.linalg.lapack import dposv as _dposv
 
 from ..errors import ConfigError
 from ..linalg import skew
@@ -73,26 +74,29 @@ class SideProblem:
 
     def residual(self, x: np.ndarray, jac: bool = True):
         """r (18,) = [p_i - t_i (9); w (z_i - d_i) (9)] and J (18, 18) over the side's joints."""
-        q = self.full(x)
+        q = self.q_base.copy()
+        q[self.dofs] = x
         kin = self.kin
         kin.update(q, jacobians=jac)
         self.iterations += 1
         oMf = kin.data.oMf
-        P = np.array([oMf[f].translation for f in self.fids])
-        Z = np.array([oMf[f].rotation[:, 2] for f in self.fids])
-        D = self.inward
+        M = np.array([oMf[f].homogeneous for f in self.fids])  # (3, 4, 4)
+        Z = M[:, :3, 2]
         # pad error z - d: zero only when the pad faces into the surface (z x d would also
         # vanish with the pad facing out, a spurious minimum the solvers fell into)
-        r = np.concatenate([(P - self.targets.points).ravel(), self.w_ori * (Z - D).ravel()])
+        r = np.empty(18)
+        r[:9] = (M[:, :3, 3] - self.targets.points).ravel()
+        r[9:] = (self.w_ori * (Z - self.inward)).ravel()
         rc, Jc = self.clearance.residual(self.dofs, jac) if self.clearance is not None else (None, None)
         if rc is not None and len(rc):
             r = np.concatenate([r, rc])
         if not jac:
             return r, None
-        Jf = np.stack([kin.frame_jacobian(fid)[:, self.dofs] for fid in self.fids])  # (3 fingers, 6, n)
+        Jf = np.array([kin.frame_jacobian(fid) for fid in self.fids])[:, :, self.dofs]  # (3 fingers, 6, n)
+        J = np.empty((18, len(self.dofs)))
+        J[:9] = Jf[:, :3].reshape(9, -1)
         # d/dt (z - d) = w x z = -[z]x w: per finger, -w_ori [z]x Jw
-        Jz = (-self.w_ori) * (skew(Z) @ Jf[:, 3:])
-        J = np.concatenate([Jf[:, :3].reshape(9, -1), Jz.reshape(9, -1)])
+        J[9:] = (skew((-self.w_ori) * Z) @ Jf[:, 3:]).reshape(9, -1)
         if Jc is not None and len(Jc):
             J = np.vstack([J, Jc])
         return r, J
@@ -114,8 +118,8 @@ class SideProblem:
     def _errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self.kin.update(self.full(x))
         oMf = self.kin.data.oMf
-        P = np.array([oMf[f].translation for f in self.fids])
-        Z = np.array([oMf[f].rotation[:, 2] for f in self.fids])
+        M = np.array([oMf[f].homogeneous for f in self.fids])  # (3, 4, 4)
+        P, Z = M[:, :3, 3], M[:, :3, 2]
         pe = np.sqrt(((P - self.targets.points) ** 2).sum(axis=1))
         return pe, np.degrees(np.arccos(np.clip((Z * self.inward).sum(axis=1), -1.0, 1.0)))
 
@@ -231,17 +235,24 @@ class JacobianTranspose(_Solver):
 MAX_STEP_RAD = 0.4  # largest joint change of one damped step
 
 
+def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A^-1 b for a symmetric positive definite A (a damped normal matrix): LAPACK's Cholesky
+    solver, half the time of np.linalg.solve on 18 x 18; LU when A is not positive definite."""
+    _, x, info = _dposv(A, b)
+    return x if info == 0 else np.linalg.solve(A, b)
+
+
 def damped_step(J: np.ndarray, e: np.ndarray, lam: float) -> np.ndarray:
     """J^T (J J^T + lambda^2 I)^-1 e, scaled down so no joint moves more than MAX_STEP_RAD.
     (With more rows than joints the same step is (J^T J + lambda^2 I)^-1 J^T e, the smaller solve.)"""
     if J.shape[0] > J.shape[1]:
         A = J.T @ J
         A.flat[:: A.shape[0] + 1] += lam**2
-        step = np.linalg.solve(A, J.T @ e)
+        step = _spd_solve(A, J.T @ e)
     else:
         A = J @ J.T
         A.flat[:: A.shape[0] + 1] += lam**2
-        step = J.T @ np.linalg.solve(A, e)
+        step = J.T @ _spd_solve(A, e)
     n = np.abs(step).max()
     return step * (MAX_STEP_RAD / n) if n > MAX_STEP_RAD else step
 
@@ -388,6 +399,11 @@ class AnalyticPalmLM(_Solver):
             16, ge=0, description="hand shapes from the fingertip-triangle database tried first (0: the pre-shape grid only)"
         )
         arm_solutions: int = Field(2, ge=1, le=8, description="analytic arm solutions tried per palm pose, nearest home first")
+        arm_precheck: bool = Field(
+            False,
+            description="skip an analytic arm solution that folds onto itself before LM (a PyBullet self-collision query, "
+            "0.3 ms, per start; off, the stage's check of the candidate catches it)",
+        )
         max_restarts: int = Field(16, ge=1, description="starts per side")
         time_budget_s: float = Field(1.0, gt=0, description="per side and query")
 
@@ -404,7 +420,7 @@ class AnalyticPalmLM(_Solver):
             n = 0
             for qa in cands:
                 x = np.concatenate([qa, fingers])
-                if world is not None and world.arm_collides(pb, x):
+                if self.config.arm_precheck and world is not None and world.arm_collides(pb, x):
                     continue  # the arm folds onto itself: LM would not undo that
                 yield x
                 n += 1
@@ -425,31 +441,61 @@ def hand_goals(pb: SideProblem, k: int) -> Iterator[tuple[np.ndarray, np.ndarray
     _, ix = db.nearest(pb.targets.points, pb.inward, k) if k > 0 else (None, [])
     palm_to_w3 = _palm_to_wrist3(pb.kin, pb.side)
     b = np.vstack([pb.targets.points, pb.targets.points + PAD_LEVER_M * pb.inward])
-    pre = _preshapes(pb.kin, pb.side)
-    fingers = [db.fingers[j] for j in ix] + [f for f, _, _ in pre]
-    A = np.concatenate([
-        np.concatenate([db.points[ix], db.points[ix] + PAD_LEVER_M * db.pads[ix]], axis=1).reshape(-1, 6, 3),
-        np.array([a for _, a, _ in pre]).reshape(-1, 6, 3),
-    ])
+    pre_fingers, pre_points = _preshape_arrays(pb.kin, pb.side)
+    fingers = np.concatenate([db.fingers[ix], pre_fingers])
+    A = np.concatenate([np.concatenate([db.points[ix], db.points[ix] + PAD_LEVER_M * db.pads[ix]], axis=1), pre_points])
     R, t = kabsch_batch(A, b)  # (m, 3, 3), (m, 3): palm poses in the world
-    fitted = np.einsum("mij,mkj->mki", R, A) + t[:, None]
+    fitted = np.matmul(A, R.transpose(0, 2, 1)) + t[:, None]
     score = ((fitted - b) ** 2).sum(axis=(1, 2))
     if pb.clearance is not None:
         score = score + PENETRATION_WEIGHT * pb.clearance.rigid_penetration_batch(R, t) ** 2
-    T_palm = np.tile(np.eye(4), (len(A), 1, 1))
-    T_palm[:, :3, :3], T_palm[:, :3, 3] = R, t
     for n in np.lexsort((np.arange(len(A)), score)):
-        yield np.clip(fingers[n], pb.lo[6:], pb.hi[6:]), T_palm[n] @ palm_to_w3
+        yield np.clip(fingers[n], pb.lo[6:], pb.hi[6:]), _pose(t[n], R[n]) @ palm_to_w3
+
+
+def _horn_maps() -> tuple[np.ndarray, np.ndarray]:
+    """Constant linear maps of Horn's quaternion method: the cross-covariance H (9,) to the
+    symmetric 4 x 4 matrix N (16,) whose top eigenvector is the rotation's unit quaternion
+    (w, x, y, z), and that quaternion's outer product q q^T (16,) to the rotation matrix (9,)."""
+    N = np.zeros((9, 16))
+    h = lambda i, j: 3 * i + j  # noqa: E731  H[i, j] = sum_k a_ki b_kj
+    terms = {  # N[r, c] = sum of sign * H[i, j]
+        (0, 0): ((1, 0, 0), (1, 1, 1), (1, 2, 2)), (1, 1): ((1, 0, 0), (-1, 1, 1), (-1, 2, 2)),
+        (2, 2): ((-1, 0, 0), (1, 1, 1), (-1, 2, 2)), (3, 3): ((-1, 0, 0), (-1, 1, 1), (1, 2, 2)),
+        (0, 1): ((1, 1, 2), (-1, 2, 1)), (0, 2): ((1, 2, 0), (-1, 0, 2)), (0, 3): ((1, 0, 1), (-1, 1, 0)),
+        (1, 2): ((1, 0, 1), (1, 1, 0)), (1, 3): ((1, 2, 0), (1, 0, 2)), (2, 3): ((1, 1, 2), (1, 2, 1)),
+    }
+    for (r, c), ts in terms.items():
+        for sign, i, j in ts:
+            N[h(i, j), 4 * r + c] += sign
+            if r != c:
+                N[h(i, j), 4 * c + r] += sign
+    Q = np.zeros((16, 9))
+    w, x, y, z = range(4)
+    rot = {  # R[i, j] = sum of coefficient * q_a q_b
+        (0, 0): ((1, w, w), (1, x, x), (-1, y, y), (-1, z, z)), (0, 1): ((2, x, y), (-2, w, z)), (0, 2): ((2, x, z), (2, w, y)),
+        (1, 0): ((2, x, y), (2, w, z)), (1, 1): ((1, w, w), (-1, x, x), (1, y, y), (-1, z, z)), (1, 2): ((2, y, z), (-2, w, x)),
+        (2, 0): ((2, x, z), (-2, w, y)), (2, 1): ((2, y, z), (2, w, x)), (2, 2): ((1, w, w), (-1, x, x), (-1, y, y), (1, z, z)),
+    }
+    for (i, j), ts in rot.items():
+        for coef, a, b in ts:
+            Q[4 * a + b, 3 * i + j] += coef
+    return N, Q
+
+
+_HORN_N, _HORN_R = _horn_maps()
 
 
 def kabsch_batch(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`kabsch` for m point sets ``A`` (m, k, 3) onto the same ``b`` (k, 3)."""
+    """:func:`kabsch` for m point sets ``A`` (m, k, 3) onto the same ``b`` (k, 3).
+
+    By Horn's quaternion method (the best proper rotation, as the SVD with its determinant
+    correction gives): one batched 4 x 4 symmetric eigenproblem and two constant linear maps,
+    a third faster than the batched SVD on the ~34 sets of an IK query."""
     ca, cb = A.mean(axis=1), b.mean(axis=0)
     H = np.matmul((A - ca[:, None]).transpose(0, 2, 1), b - cb)  # (m, 3, 3)
-    U, _, Vt = np.linalg.svd(H)
-    V, Ut = Vt.transpose(0, 2, 1), U.transpose(0, 2, 1)
-    V[:, :, 2] *= np.sign(np.linalg.det(np.matmul(V, Ut)))[:, None]  # a proper rotation: V D U^T
-    R = np.matmul(V, Ut)
+    q = np.linalg.eigh((H.reshape(-1, 9) @ _HORN_N).reshape(-1, 4, 4))[1][:, :, 3]  # (m, 4)
+    R = ((q[:, :, None] * q[:, None, :]).reshape(-1, 16) @ _HORN_R).reshape(-1, 3, 3)
     return R, cb - np.matmul(R, ca[:, :, None])[..., 0]
 
 
@@ -493,9 +539,8 @@ def _wrap_all(Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: np.ndarray) ->
     C = Q[:, :, None] + _TURNS  # (n, d, 5)
     inside = (C >= lo[:, None] - 1e-9) & (C <= hi[:, None] + 1e-9)
     cost = np.where(inside, np.abs(C - ref[:, None]), np.inf)
-    k = cost.argmin(axis=2)
-    fits = np.isfinite(np.take_along_axis(cost, k[..., None], axis=2)[..., 0]).all(axis=1)
-    return np.take_along_axis(C, k[..., None], axis=2)[..., 0][fits]
+    fits = inside.any(axis=2).all(axis=1)
+    return (Q + _TURNS[cost.argmin(axis=2)])[fits]  # (the same sums as C's entries)
 
 
 _UR_FRAMES: dict = {}
@@ -528,6 +573,15 @@ def _preshapes(kin: Kinematics, side: str) -> list[tuple[np.ndarray, np.ndarray,
             pts, zs = np.array(pts), np.array(zs)
             out.append((fingers, np.vstack([pts, pts + PAD_LEVER_M * zs]), Ti @ T_w3))
         _PRESHAPES[key] = out
+    return _PRESHAPES[key]
+
+
+def _preshape_arrays(kin: Kinematics, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_preshapes` as arrays: finger joints (p, 12) and fit points (p, 6, 3)."""
+    key = (kin.urdf, side, "arrays")
+    if key not in _PRESHAPES:
+        pre = _preshapes(kin, side)
+        _PRESHAPES[key] = (np.array([f for f, _, _ in pre]), np.array([a for _, a, _ in pre]))
     return _PRESHAPES[key]
 
 

@@ -221,6 +221,7 @@ class World:
         self._dynamic_object: int | None = None
         self._states: np.ndarray | None = None
         self._centres: np.ndarray | None = None
+        self._written: np.ndarray | None = None  # the joint values last written into PyBullet
         self._cid = p.connect(p.DIRECT)
         if self._cid < 0:
             raise ToolkitError("pybullet: could not open a DIRECT client")
@@ -426,7 +427,20 @@ class World:
 
     # ------------------------------------------------------------------------------ state
     def _set_q_raw(self, q) -> None:
-        p.resetJointStatesMultiDof(self.robot, self._q_index, [[float(x)] for x in q], **self._k)
+        """Write ``q`` into PyBullet, unless it holds ``q`` already (the IK check asks for the
+        contact points, then the collisions, of one q; a write costs 30 us whatever it changes).
+        After :meth:`forget_q` (physics steps move the joints) it always writes."""
+        q = np.array(q, dtype=float)
+        if self._written is not None and np.array_equal(q, self._written):
+            return  # (and the cached link states stay right)
+        p.resetJointStatesMultiDof(self.robot, self._q_index, [[x] for x in q.tolist()], **self._k)
+        self._written = q
+        self._states = self._centres = None
+
+    def forget_q(self) -> None:
+        """Say that the joints have moved outside :meth:`set_q` (physics steps): the next
+        ``set_q`` writes, whatever it was given."""
+        self._written = None
         self._states = self._centres = None
 
     def set_q(self, q) -> None:
