@@ -77,11 +77,12 @@ def test_same_seed_same_answer(name, setup):
     assert a is not None and np.array_equal(a, b)
 
 
-def test_analytic_with_the_arm_precheck_solves_the_same_targets(setup):
+@pytest.mark.parametrize("mode", ["always", "never"])
+def test_analytic_with_the_arm_precheck_solves_the_same_targets(setup, mode):
     """``arm_precheck`` (a self-collision query of each analytic arm solution before LM) only
-    skips starts: the reachable targets are solved with it too."""
+    skips starts: the reachable targets are solved with it on every start and with none."""
     kin, home, stages, targets = setup
-    solver = IK.build({"name": "analytic", "arm_precheck": True})
+    solver = IK.build({"name": "analytic", "arm_precheck": mode})
     for tg in targets:
         pb = SideProblem(kin, tg, home.copy(), solver.config.orientation_weight_m)
         x = next(iter(solver.solve(pb, home[pb.dofs], np.random.default_rng(0), world=stages)), None)

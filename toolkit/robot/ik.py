@@ -185,8 +185,9 @@ class _Solver:
         """Candidates meeting the tolerance by the solver's kinematics, one per successful start.
         ``world`` (the robot stages) is there for solvers that need the simulator."""
         deadline = time.perf_counter() + self.config.time_budget_s
+        n_starts = self.max_starts()
         for k, x0 in enumerate(self.starts(pb, x_home, rng, world)):
-            if k >= self.config.max_restarts or time.perf_counter() > deadline:
+            if k >= n_starts or time.perf_counter() > deadline:
                 return
             x = self.descend(pb, x0, deadline)
             if x is None:
@@ -194,6 +195,9 @@ class _Solver:
             pb.note(x)
             if pb.ok(x, self.config):
                 yield x
+
+    def max_starts(self) -> int:
+        return self.config.max_restarts
 
     def descend(self, pb: SideProblem, x0: np.ndarray, deadline: float) -> np.ndarray | None:
         raise NotImplementedError
@@ -399,10 +403,11 @@ class AnalyticPalmLM(_Solver):
             16, ge=0, description="hand shapes from the fingertip-triangle database tried first (0: the pre-shape grid only)"
         )
         arm_solutions: int = Field(2, ge=1, le=8, description="analytic arm solutions tried per palm pose, nearest home first")
-        arm_precheck: bool = Field(
-            False,
-            description="skip an analytic arm solution that folds onto itself before LM (a PyBullet self-collision query, "
-            "0.3 ms, per start; off, the stage's check of the candidate catches it)",
+        arm_precheck: Literal["always", "after_first", "never"] = Field(
+            "after_first",
+            description="skip analytic arm solutions that fold onto themselves before LM (a PyBullet self-collision query, "
+            "0.3 ms, per start): for every start, for all but a side's first (most often the answer; the stage's "
+            "check of the candidate catches a folded one, and it is not counted in max_restarts), or never",
         )
         max_restarts: int = Field(16, ge=1, description="starts per side")
         time_budget_s: float = Field(1.0, gt=0, description="per side and query")
@@ -411,6 +416,8 @@ class AnalyticPalmLM(_Solver):
         import ur_analytic_ik
 
         Xi, Yi = _ur_frames(pb.kin, pb.side, inverse=True)
+        check = world is not None and self.config.arm_precheck != "never"
+        first = self.config.arm_precheck == "after_first"  # the first start goes unchecked
         for fingers, T_w3_goal in hand_goals(pb, self.config.database_matches):
             sols = ur_analytic_ik.ur5.inverse_kinematics(Xi @ T_w3_goal @ Yi)
             if len(sols) == 0:
@@ -420,12 +427,18 @@ class AnalyticPalmLM(_Solver):
             n = 0
             for qa in cands:
                 x = np.concatenate([qa, fingers])
-                if self.config.arm_precheck and world is not None and world.arm_collides(pb, x):
+                if check and not first and world.arm_collides(pb, x):
                     continue  # the arm folds onto itself: LM would not undo that
+                first = False
                 yield x
                 n += 1
                 if n >= self.config.arm_solutions:
                     break
+
+    def max_starts(self) -> int:
+        # an unchecked first start is extra: the checked starts that follow are as many as
+        # with every start checked, so no start that 'always' would try is lost
+        return self.config.max_restarts + (self.config.arm_precheck == "after_first")
 
     def descend(self, pb, x0, deadline):
         return _dls_descend(pb, x0, deadline, self.config.max_iterations, self.config.damping, self.config, lm=True)
