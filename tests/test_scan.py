@@ -237,3 +237,15 @@ def test_qvga_scan_is_fast(sphere):
     t0 = time.perf_counter()
     synthetic_scan(sphere, EYE + [0, 0.05, 0], CENTRE, np.random.default_rng(1))
     assert time.perf_counter() - t0 < 1.0
+
+
+def test_a_contacts_only_search_goes_on_to_the_later_passes():
+    """Without robot stages, when the sampler's first pass finds no grasp in force closure the
+    search tries its later passes (cross_slice: the pinch, then the relaxed end-cap test), as it
+    does with robot stages: the mask's seed-5 scan has no triplet in the first pass alone."""
+    from toolkit.pipeline import resolve_pipeline, run_query
+
+    first_only = resolve_pipeline({"cloud": {"name": "scan"}, "sampler": {"pinch_pass": False, "relaxed_min_axial_normal": None}})
+    assert run_query("ironmanmask", pipeline=first_only, seed=5, stages="contacts").grasp is None
+    r = run_query("ironmanmask", pipeline=resolve_pipeline({"cloud": {"name": "scan"}}), seed=5, stages="contacts")
+    assert r.grasp is not None and r.grasp.quality.accepted

@@ -245,10 +245,15 @@ def run_query(
     approach = pipeline.build("approach")
     slicer = pipeline.build("slicer")
     sampler = pipeline.build("sampler")
-    # with robot stages, a sampler that prefers some triplets (cross_slice: the end caps) may
-    # offer other passes (cross_slice: a pinch, a looser end-cap test), searched in turn when
-    # the candidates before found no grasp the robot can take
-    passes = sampler.passes() if robot is not None and hasattr(sampler, "passes") else [sampler]
+    # a sampler that prefers some triplets (cross_slice: the end caps) may offer other passes
+    # (cross_slice: a pinch, a looser end-cap test), searched in turn when the passes before
+    # found no grasp: none the robot can take with robot stages, none in force closure without
+    # (on single-view scans the mask then has one in 30 of 30 seeds instead of 23, the pan in
+    # 9 instead of 0; a query the first pass answers is unchanged)
+    if robot is not None and hasattr(sampler, "passes"):
+        passes = sampler.passes()
+    else:  # (without robot stages the first pass samples thin walls too, as it always has)
+        passes = [sampler, *(sampler.fallbacks() if hasattr(sampler, "fallbacks") else [])]
     pairing = pipeline.build("pairing")
     metric = pipeline.build("metric")
 
@@ -263,7 +268,7 @@ def run_query(
     try:
         for i_pass, sampler in enumerate(passes):
             n_candidates = 0  # each pass has the candidate budget
-            if i_pass:
+            if i_pass and robot is not None:
                 robot.new_pass()
             for axis in ap.axes:
                 if result.approach_axis is None:
@@ -318,7 +323,7 @@ def run_query(
                     break
                 if time.perf_counter() > deadline:
                     break
-            if robot is None or prog.deepest >= goal or robot.stop or time.perf_counter() > deadline:
+            if prog.deepest >= goal or (robot is not None and robot.stop) or time.perf_counter() > deadline:
                 break
         if robot is not None and prog.deepest < goal:
             fallback = robot.try_fallback(result, timings, prog)

@@ -344,7 +344,8 @@ class CrossSliceSampler(_TripletSampler):
     def passes(self) -> list["CrossSliceSampler"]:
         """The samplers of the search's passes with robot stages, in order: this one (a copy
         that leaves thin walls to the pinch pass when there is one), then :meth:`fallbacks`.
-        Without robot stages the search has only this sampler, which samples thin walls too."""
+        Without robot stages the search runs this sampler itself, which samples thin walls too,
+        then :meth:`fallbacks` when it finds no grasp in force closure."""
         rest = self.fallbacks()
         first = CrossSliceSampler(self.config)
         first.skips_thin_walls = any(x.config.split == "axis" for x in rest)
@@ -370,8 +371,8 @@ class CrossSliceSampler(_TripletSampler):
         return CrossSliceSampler(self.config.model_copy(update=update))
 
     def fallbacks(self) -> list["CrossSliceSampler"]:
-        """The samplers of the passes after this one's, in order (robot stages only): the pinch,
-        then the relaxed end-cap test.  Measured on the 8 queries (pan and mask, seeds 0-3) that
+        """The samplers of the passes after this one's, in order: the pinch, then the relaxed
+        end-cap test.  Measured on the 8 queries (pan and mask, seeds 0-3) that
         the end-cap pass leaves unsolved, 60 s budget: 5 solved in this order, 4 in the other
         (it runs past the budget: 3 passes of 50 candidates take 65-79 s), 3 without the pinch."""
         return [x for x in (self.pinch(), self.relaxed()) if x is not None]
