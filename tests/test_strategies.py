@@ -818,6 +818,10 @@ def test_cross_slice_fallback_passes():
     assert everything[0].config == strict.config and everything[0].skips_thin_walls and not strict.skips_thin_walls
     assert [p.config for p in everything[1:]] == [p.config for p in passes]
     assert not SAMPLER.build({"name": "cross_slice", "pinch_pass": False}).passes()[0].skips_thin_walls
+    # without robot stages the first pass is the sampler itself (thin walls sampled), then the same later passes
+    contacts_only = strict.passes(robot=False)
+    assert contacts_only[0] is strict and not strict.skips_thin_walls
+    assert [p.config for p in contacts_only[1:]] == [p.config for p in passes]
     assert passes[0].config.nmax == strict.config.nmax
     assert [p.config.split for p in SAMPLER.build({"name": "cross_slice", "pinch_pass": False}).fallbacks()] == ["robot"]
     assert [p.config.split for p in SAMPLER.build({"name": "cross_slice", "relaxed_min_axial_normal": None}).fallbacks()] == ["axis"]

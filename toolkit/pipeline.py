@@ -249,11 +249,8 @@ def run_query(
     # (cross_slice: a pinch, a looser end-cap test), searched in turn when the passes before
     # found no grasp: none the robot can take with robot stages, none in force closure without
     # (on single-view scans the mask then has one in 30 of 30 seeds instead of 23, the pan in
-    # 9 instead of 0; a query the first pass answers is unchanged)
-    if robot is not None and hasattr(sampler, "passes"):
-        passes = sampler.passes()
-    else:  # (without robot stages the first pass samples thin walls too, as it always has)
-        passes = [sampler, *(sampler.fallbacks() if hasattr(sampler, "fallbacks") else [])]
+    # 8 instead of 0; a query the first pass answers is unchanged)
+    passes = sampler.passes(robot is not None) if hasattr(sampler, "passes") else [sampler]
     pairing = pipeline.build("pairing")
     metric = pipeline.build("metric")
 

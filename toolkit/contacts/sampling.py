@@ -341,12 +341,14 @@ class CrossSliceSampler(_TripletSampler):
             "many levels around the thumb's (None: neighbours)",
         )
 
-    def passes(self) -> list["CrossSliceSampler"]:
-        """The samplers of the search's passes with robot stages, in order: this one (a copy
+    def passes(self, robot: bool = True) -> list["CrossSliceSampler"]:
+        """The samplers of the search's passes, in order: with robot stages this one (a copy
         that leaves thin walls to the pinch pass when there is one), then :meth:`fallbacks`.
-        Without robot stages the search runs this sampler itself, which samples thin walls too,
-        then :meth:`fallbacks` when it finds no grasp in force closure."""
+        Without (``robot=False``), this sampler itself, which samples thin walls too, then
+        :meth:`fallbacks` (searched when it finds no grasp in force closure)."""
         rest = self.fallbacks()
+        if not robot:
+            return [self, *rest]
         first = CrossSliceSampler(self.config)
         first.skips_thin_walls = any(x.config.split == "axis" for x in rest)
         return [first, *rest]

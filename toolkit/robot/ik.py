@@ -74,10 +74,8 @@ class SideProblem:
 
     def residual(self, x: np.ndarray, jac: bool = True):
         """r (18,) = [p_i - t_i (9); w (z_i - d_i) (9)] and J (18, 18) over the side's joints."""
-        q = self.q_base.copy()
-        q[self.dofs] = x
         kin = self.kin
-        kin.update(q, jacobians=jac)
+        kin.update(self.full(x), jacobians=jac)
         self.iterations += 1
         oMf = kin.data.oMf
         M = np.array([oMf[f].homogeneous for f in self.fids])  # (3, 4, 4)
