@@ -306,7 +306,8 @@ def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
     q = np.array(res.ik["q"])
     out = IKOutcome(True, q, 0.001, 1)
     stages = ("contacts", "ik", "plan", "execute")
-    pipe = resolve_pipeline({"execution": {"screen_max_skips": 2}})
+    # no other IK solutions of the same contacts here: the fallback's order is what is tested
+    pipe = resolve_pipeline({"execution": {"screen_max_skips": 2}, "search": {"ik_alternatives": 0}})
     light = RobotStages(obj, pipe, default_description(), stages)
     result = GraspResult.start(obj, 0, stages)
     assert not light.skip_unheld(res.grasp, out, result)

@@ -228,3 +228,65 @@ def test_bench_ik_checks_collisions_and_reports_whole_system_queries():
     assert row["collided"] >= 0 and row["check_ms"] > 0 and row["median_ms"] > 0
     assert row["system_median_ms"] > 0
     assert row["mean_error_mm"] <= 5.0
+
+
+def test_a_failed_plan_tries_other_ik_solutions_of_the_same_contacts():
+    """RobotStages.alternatives: other solutions of the same six contacts, one hand changed at
+    a time, each at most search.ik_alternatives per hand, distinct from the first, verified
+    here independently (PyBullet's fingertip positions, a full collision query).  plan_candidate
+    plans them in turn when the first has no path and reports the one that was planned."""
+    from toolkit.objects import load_object
+    from toolkit.pipeline import resolve_pipeline, run_query
+    from toolkit.result import GraspResult
+    from toolkit.robot_stages import ALT_DISTINCT_RAD, VERIFY_TOL_M, IKOutcome, RobotStages
+
+    obj = load_object("rugbyball")
+    res = run_query(obj, seed=0, stages="ik")
+    assert res.ik["success"]
+    q = np.array(res.ik["q"])
+    first = IKOutcome(True, q, res.ik["max_error_m"], 1)
+    stages = ("contacts", "ik", "plan")
+    st = RobotStages(obj, resolve_pipeline({"search": {"ik_alternatives": 2}}), default_description(), stages)
+    alts = list(st.alternatives(res.grasp, first, np.random.default_rng(0)))
+    assert alts, "the rugby ball's grasp has more than one IK solution"
+    world, model = st.world, st.model
+    sides = {s: model.indices([*model.arm_joints[s], *(j for f in model.finger_joints[s].values() for j in f)])
+             for s in ("right", "left")}
+    per_side = {"right": 0, "left": 0}
+    for a in alts:
+        assert a.success and a.max_error_m <= VERIFY_TOL_M
+        changed = [s for s, idx in sides.items() if np.abs(a.q[idx] - q[idx]).max() > ALT_DISTINCT_RAD]
+        assert len(changed) == 1  # one hand at a time, the other as it was
+        other = "left" if changed[0] == "right" else "right"
+        assert np.abs(a.q[sides[other]] - q[sides[other]]).max() < 1e-12
+        per_side[changed[0]] += 1
+        pts = world.contact_points(a.q)
+        for k, s in enumerate(("right", "left")):
+            for i, f in enumerate(FINGERS):
+                assert np.linalg.norm(pts[(s, f)] - res.grasp.points[3 * k + i]) <= VERIFY_TOL_M
+        assert world.collisions(a.q, allowed_object_links=world.touch_links) == []
+    assert max(per_side.values()) <= 2
+    for i, a in enumerate(alts):  # distinct from each other too
+        for b in alts[:i]:
+            assert np.abs(a.q - b.q).max() > ALT_DISTINCT_RAD
+    none = RobotStages(obj, resolve_pipeline({"search": {"ik_alternatives": 0}}), default_description(), stages)
+    assert list(none.alternatives(res.grasp, first, np.random.default_rng(0))) == []
+
+    # the first has no path, the next one has: that one is reported
+    tried = []
+
+    def plan_and_execute(o, r, t, p):
+        tried.append(o)
+        return len(tried) == 2
+
+    st.plan_and_execute = plan_and_execute
+    result = GraspResult.start(obj, 0, stages)
+    timings = type("T", (), {"ik": 0.0})()
+    counts = {"ik_calls": 0}
+    assert st.plan_candidate(res.grasp, first, result, timings, None, counts)
+    assert tried[0] is first and np.allclose(tried[1].q, alts[0].q)
+    assert result.ik["q"] == [float(v) for v in alts[0].q] and counts["ik_calls"] == 1 and timings.ik > 0
+    tried.clear()
+    st.plan_and_execute = lambda o, r, t, p: tried.append(o) or False  # no path for any
+    assert not st.plan_candidate(res.grasp, first, result, timings, None, counts)
+    assert len(tried) == 1 + len(alts)

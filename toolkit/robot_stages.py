@@ -7,7 +7,9 @@ IK fails lets the search go on to the next pair.
 
 from __future__ import annotations
 
+import itertools
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +22,9 @@ from .robot.urdf import load_robot_model, urdf_relative_path
 
 VERIFY_TOL_M = 0.005  # no IK success is reported with a fingertip further than this from its contact
 OBJECT_MARGIN_M = 0.003  # links not allowed to touch stay this far from the object
+#: another IK solution of the same contacts differs from those before it by more than this in
+#: some joint (rad); LM from nearby starts converges to the same configuration within 1e-3
+ALT_DISTINCT_RAD = 0.05
 RING_TUCKED = np.array([0.0, 1.45, 1.5, 1.2])  # ring finger curled into the palm, out of the way
 
 
@@ -125,6 +130,7 @@ class RobotStages:
         self._failed: dict[str, set] = {s: set() for s in SIDES}  # cloud-index triplets whose IK failed
         self._failed_pts: dict[str, list] = {s: [] for s in SIDES}  # their contact points (9,)
         self.exclusion_radius_m = float(pipeline.search.ik_exclusion_radius_m)
+        self.n_alternatives = int(pipeline.search.ik_alternatives)
         self._masks: dict[int, tuple[int, object, np.ndarray]] = {}
 
     @classmethod
@@ -153,34 +159,57 @@ class RobotStages:
     def collides(self, q_kin: np.ndarray) -> bool:
         return self.world.in_collision(self.to_model(q_kin), allowed_object_links=self.world.touch_links, margin=OBJECT_MARGIN_M)
 
+    def _side_problem(self, side: str, points: np.ndarray, normals: np.ndarray):
+        from .robot.ik import SideProblem
+
+        t = SideTargets(side, points, normals)
+        return SideProblem(self.kin, t, self.home_kin.copy(), self.ik.config.orientation_weight_m, self.clearance.get(side)), {side: t}
+
+    def _check_side(self, side: str, pb, targets, x: np.ndarray) -> tuple[float, str]:
+        """PyBullet's verdict on one hand's candidate ``x`` (the other side at home): its worst
+        fingertip error and why it is refused ("" when it is taken)."""
+        cand = self.home_kin.copy()
+        cand[pb.dofs] = x
+        err, _ = self.verify(cand, targets, sides=(side,))
+        if err > VERIFY_TOL_M:
+            return err, f"forward-kinematics check {err * 1e3:.1f} mm"
+        return err, "in collision" if self.collides(cand) else ""
+
     def solve_side(self, side: str, points: np.ndarray, normals: np.ndarray, rng: np.random.Generator) -> SideOutcome:
         """One hand's three contacts (the arms share no joint, so each side is its own problem;
         the other side stays at home).  Each candidate of the solver is checked by PyBullet FK
         and for collisions before it is taken."""
-        from .robot.ik import SideProblem
-
-        targets = {side: SideTargets(side, points, normals)}
-        q = self.home_kin.copy()
-        pb = SideProblem(self.kin, targets[side], q.copy(), self.ik.config.orientation_weight_m, self.clearance.get(side))
+        pb, targets = self._side_problem(side, points, normals)
         best, reason = (np.inf, None), "no solution within the solver's budget"
         for x in self.ik.solve(pb, self.home_kin[pb.dofs], rng, world=self.order):
-            cand = q.copy()
-            cand[pb.dofs] = x
-            err, _ = self.verify(cand, targets, sides=(side,))
+            err, why = self._check_side(side, pb, targets, x)
             if err < best[0]:
                 best = (err, x)
-            if err > VERIFY_TOL_M:
-                reason = f"forward-kinematics check {err * 1e3:.1f} mm"
-            elif self.collides(cand):
-                reason = "in collision"
-            else:
+            if not why:
                 return SideOutcome(True, x, err, pb.iterations, "")
+            reason = why
         if best[1] is None:  # nothing met the tolerance: report where the solver got to
             x = pb.best_x if pb.best_x is not None else self.home_kin[pb.dofs]
-            cand = q.copy()
+            cand = self.home_kin.copy()
             cand[pb.dofs] = x
             best = (self.verify(cand, targets, sides=(side,))[0], x)
         return SideOutcome(False, best[1], best[0], pb.iterations, reason)
+
+    def side_alternatives(self, side: str, points: np.ndarray, normals: np.ndarray, taken: np.ndarray,
+                          rng: np.random.Generator) -> Iterator[tuple[np.ndarray, int]]:
+        """Further solutions of one hand's contacts, checked as :meth:`solve_side` checks them:
+        the solver run again from its starts (the analytic solver's are the same, so its
+        first solution comes again and is skipped), each one differing from ``taken`` and the
+        ones before it by more than ``ALT_DISTINCT_RAD`` in some joint; with the solver's
+        iterations so far."""
+        pb, targets = self._side_problem(side, points, normals)
+        seen = [np.asarray(taken, float)]
+        for x in self.ik.solve(pb, self.home_kin[pb.dofs], rng, world=self.order):
+            if min(float(np.abs(x - y).max()) for y in seen) <= ALT_DISTINCT_RAD:
+                continue
+            if not self._check_side(side, pb, targets, x)[1]:
+                seen.append(x)
+                yield x, pb.iterations
 
     def side(self, side: str, grasp, k: int, rng: np.random.Generator) -> tuple[SideOutcome, bool]:
         """The side's outcome for the triplet of ``grasp`` (rows 3k..3k+2), cached by its cloud
@@ -261,7 +290,53 @@ class RobotStages:
             return True
         if self.skip_unheld(grasp, out, result):
             return False
-        return self.plan_and_execute(out, result, timings, prog)
+        return self.plan_candidate(grasp, out, result, timings, prog, counts)
+
+    def plan_candidate(self, grasp, out: IKOutcome, result, timings, prog, counts=None, screen: bool = True) -> bool:
+        """Plan (and execute) the IK solution ``out`` of ``grasp``; when no path is found, the
+        same contacts' other IK solutions (:meth:`alternatives`) before the search moves on
+        (a solution is one of the arm's inverse-kinematics branches and hand shapes: another
+        may reach the pre-grasp where the first folds the forearm onto the wrist).  With
+        ``screen``, an alternative the fingers cannot hold by is kept for the fallback, as in
+        :meth:`try_candidate`."""
+        ok = self.plan_and_execute(out, result, timings, prog)
+        if ok or self.stop or self.n_alternatives <= 0:
+            return ok
+        rng = np.random.default_rng(self.seed_rng.integers(2**32))
+        alts = self.alternatives(grasp, out, rng)
+        while True:
+            t = time.perf_counter()
+            alt = next(alts, None)
+            timings.ik += (time.perf_counter() - t) * 1e3
+            if alt is None:
+                return False
+            if counts is not None:
+                counts["ik_calls"] += alt.side_solves
+            if screen and self.skip_unheld(grasp, alt, result):
+                continue
+            result.ik = self.ik_record(alt)
+            ok = self.plan_and_execute(alt, result, timings, prog)
+            if ok or self.stop:
+                return ok
+
+    def alternatives(self, grasp, out: IKOutcome, rng: np.random.Generator) -> Iterator[IKOutcome]:
+        """Other IK solutions of ``grasp``'s contacts: one hand changed at a time (right, then
+        left), up to ``search.ik_alternatives`` per hand, each whole system checked by PyBullet
+        FK and for collisions.  ``side_solves`` is 1 on the first of each hand (the solver ran
+        again), 0 after; ``iterations`` adds the rerun's to those of ``out``."""
+        q0 = self.to_kin(out.q)
+        for k, s in enumerate(SIDES):
+            if self.n_alternatives <= 0:
+                return
+            rows = slice(3 * k, 3 * k + 3)
+            dofs = self.kin.side_dofs[s]
+            found = self.side_alternatives(s, grasp.points[rows], grasp.normals[rows], q0[dofs], rng)
+            for n, (x, iters) in enumerate(itertools.islice(found, self.n_alternatives)):
+                q = q0.copy()
+                q[dofs] = x
+                err, errs = self._errors(q, grasp)
+                if err <= VERIFY_TOL_M and not self.collides(q):
+                    yield IKOutcome(True, self.to_model(q), err, out.iterations + iters, "", errs, int(n == 0))
 
     def plan_and_execute(self, out: IKOutcome, result, timings, prog) -> bool:
         """Plan from home to the IK solution ``out``; execute the plan when asked for."""
@@ -291,7 +366,7 @@ class RobotStages:
         kept, self.fallbacks = sorted(self.fallbacks, key=lambda f: f[:2]), []
         for _, _, grasp, out in kept:
             result.ik = self.ik_record(out)
-            self.plan_and_execute(out, result, timings, prog)
+            self.plan_candidate(grasp, out, result, timings, prog, screen=False)
             if self.stop:
                 return grasp
         _, _, grasp, out = kept[0]
