@@ -331,7 +331,7 @@ def run_query(
             if prog.deepest >= goal or (robot is not None and robot.stop) or time.perf_counter() > deadline:
                 break
         if robot is not None and prog.deepest < goal:
-            fallback = robot.try_fallback(result, timings, prog)
+            fallback = robot.try_fallback(result, timings, prog, counts)
             if fallback is not None:
                 result.grasp, result.approach_axis = fallback, fallback.axis
     finally:

@@ -354,7 +354,7 @@ class RobotStages:
             return True
         return self.execute(mo.waypoints, result, timings, prog)
 
-    def try_fallback(self, result, timings, prog):
+    def try_fallback(self, result, timings, prog, counts=None):
         """When the search ended without an execution and the holding screen skipped IK
         solutions: plan them in the order of the finger torque they need, least first, and
         execute the first that has a path (its lift is the physical verdict).  Returns its
@@ -366,7 +366,7 @@ class RobotStages:
         kept, self.fallbacks = sorted(self.fallbacks, key=lambda f: f[:2]), []
         for _, _, grasp, out in kept:
             result.ik = self.ik_record(out)
-            self.plan_candidate(grasp, out, result, timings, prog, screen=False)
+            self.plan_candidate(grasp, out, result, timings, prog, counts, screen=False)
             if self.stop:
                 return grasp
         _, _, grasp, out = kept[0]
