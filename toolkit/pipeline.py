@@ -49,9 +49,9 @@ class SearchConfig(BaseModel):
         description="after a hand's IK fails for a triplet, skip the triplets whose contacts are all within this "
         "of it (0: only that triplet)",
     )
-    # The pan's rim pinches (bench plan, seeds 0 and 2) had IK but no path: the first IK
-    # solution's forearm meets its wrist at every pre-grasp retreat, or its final approach
-    # collides, while another solution of the same contacts may not
+    # The pan's rim pinch of seed 0 (bench plan --seeds 4 --execute) had IK but no path: the
+    # first IK solution's forearm meets its wrist at every pre-grasp retreat; the next solution
+    # of the same contacts has a path (planned 42 -> 43 of 44)
     ik_alternatives: int = Field(
         2, ge=0, le=10,
         description="when a candidate's plan fails: further IK solutions of the same contacts, per hand, that are "

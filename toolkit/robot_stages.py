@@ -297,8 +297,8 @@ class RobotStages:
         same contacts' other IK solutions (:meth:`alternatives`) before the search moves on
         (a solution is one of the arm's inverse-kinematics branches and hand shapes: another
         may reach the pre-grasp where the first folds the forearm onto the wrist).  With
-        ``screen``, an alternative the fingers cannot hold by is kept for the fallback, as in
-        :meth:`try_candidate`."""
+        ``screen``, an alternative at which the fingertips cannot carry the weight is skipped
+        and kept for the fallback, as in :meth:`try_candidate`."""
         ok = self.plan_and_execute(out, result, timings, prog)
         if ok or self.stop or self.n_alternatives <= 0:
             return ok
@@ -323,20 +323,22 @@ class RobotStages:
         """Other IK solutions of ``grasp``'s contacts: one hand changed at a time (right, then
         left), up to ``search.ik_alternatives`` per hand, each whole system checked by PyBullet
         FK and for collisions.  ``side_solves`` is 1 on the first of each hand (the solver ran
-        again), 0 after; ``iterations`` adds the rerun's to those of ``out``."""
+        again for it), 0 after; ``iterations`` adds the rerun's to those of ``out``."""
+        if self.n_alternatives <= 0:
+            return
         q0 = self.to_kin(out.q)
         for k, s in enumerate(SIDES):
-            if self.n_alternatives <= 0:
-                return
             rows = slice(3 * k, 3 * k + 3)
             dofs = self.kin.side_dofs[s]
             found = self.side_alternatives(s, grasp.points[rows], grasp.normals[rows], q0[dofs], rng)
-            for n, (x, iters) in enumerate(itertools.islice(found, self.n_alternatives)):
+            rerun = 1
+            for x, iters in itertools.islice(found, self.n_alternatives):
                 q = q0.copy()
                 q[dofs] = x
                 err, errs = self._errors(q, grasp)
                 if err <= VERIFY_TOL_M and not self.collides(q):
-                    yield IKOutcome(True, self.to_model(q), err, out.iterations + iters, "", errs, int(n == 0))
+                    yield IKOutcome(True, self.to_model(q), err, out.iterations + iters, "", errs, rerun)
+                    rerun = 0
 
     def plan_and_execute(self, out: IKOutcome, result, timings, prog) -> bool:
         """Plan from home to the IK solution ``out``; execute the plan when asked for."""
