@@ -138,3 +138,20 @@ def test_bench_plan_prints_the_plan_stage_figures():
             assert r["plan_pct_of_ik"] == 100.0 and r["planning_ms_median"] > 0 and r["path_rad_median"] > 0
     bad = CliRunner().invoke(app, ["bench", "plan", "--objects", "package", "--planner", "nosuch"])
     assert bad.exit_code == 2 and "unknown strategy 'nosuch'" in bad.output
+
+
+def test_bench_plan_execute_reports_lifts_and_the_execution_speed():
+    """--execute adds the lifts (holdable, lifted, lifted of holdable) and the execution's
+    real-time factor, which the issue's speed target (at least 2x) is read from."""
+    from typer.testing import CliRunner
+
+    from toolkit.cli import app
+
+    res = CliRunner().invoke(app, ["bench", "plan", "--objects", "rugbyball", "--seeds", "1", "--execute", "--json"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.stdout)
+    for r in rows:
+        assert r["lifted_of_holdable"] <= r["holdable"] <= r["planned"] and r["lifted"] <= r["planned"]
+        if r["planned"]:
+            assert 0 < r["realtime_min"] <= r["realtime_median"] < 1000
+    assert rows[-1]["realtime_min"] == rows[0]["realtime_min"]

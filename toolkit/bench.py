@@ -286,7 +286,8 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
     """Every stage up to the plan (or the execution) on catalog objects, as ``toolkit grasp``
     runs it: per object, the queries whose IK was solved, those planned, the plan stage's time
     (pre-grasp, transit, re-check; median and 90th percentile), the path length and, with
-    ``execute``, the lifts; a last row ``all`` over every query.  ``planner``: a planner
+    ``execute``, the lifts and the execution's real-time factor (least and median); a last
+    row ``all`` over every query.  ``planner``: a planner
     strategy name instead of the default."""
     from .catalog import catalog_names
     from .objects import load_object
@@ -324,6 +325,10 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
             out["holdable"] = len(held)
             out["lifted"] = sum(bool(r.execution and r.execution["lifted"]) for r in planned)
             out["lifted_of_holdable"] = sum(bool(r.execution and r.execution["lifted"]) for r in held)
+            # the execution's speed: simulated seconds per wall-clock second (rendering excluded)
+            rt = [r.realtime_factor for r in res if r.realtime_factor is not None]
+            out["realtime_min"] = float(min(rt)) if rt else float("nan")
+            out["realtime_median"] = float(np.median(rt)) if rt else float("nan")
         out["failed"] = ",".join(sorted({r.failed_stage for r in res if not r.success})) or "-"
         return out
 

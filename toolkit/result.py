@@ -72,6 +72,9 @@ class GraspResult:
     #: the least finger-joint torque (N m) with which the executed grasp carries the object's
     #: weight (toolkit.robot.execution.holding_torque; not in the JSON), None when not executed
     holding_torque_nm: float | None = None
+    #: simulated seconds per wall-clock second of the execution, rendering excluded (not in
+    #: the JSON), None when not executed
+    realtime_factor: float | None = None
 
     @classmethod
     def start(cls, obj: LoadedObject, seed: int, stages: tuple[str, ...]) -> "GraspResult":

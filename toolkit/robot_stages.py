@@ -422,6 +422,7 @@ class RobotStages:
         timings.execution += (time.perf_counter() - t) * 1e3
         self.stop = True
         self.frames = list(ex.frames)
+        result.realtime_factor = float(ex.realtime_factor)
         result.execution = {
             "lifted": bool(ex.lifted),
             "lift_height_m": float(ex.lift_height_m),
