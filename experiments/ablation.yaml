@@ -1,7 +1,7 @@
 # The README's main job: every IK solver on the force-closure grasps of every catalog object.
 #   toolkit run experiments/ablation.yaml       -> results/ablation/ (relative to the current folder)
 # Sized to finish in about 10 minutes on 2 cores with the process executor (440 trials in
-# 9 min 4 s; the paper's Jacobian transpose takes most of it, 5.5 s per trial, as the search's
+# 8 min 52 s; the paper's Jacobian transpose takes most of it, 5.5 s per trial, as the search's
 # later passes, the pinch and the relaxed end-cap test, give a trial whose first 5 candidates
 # all fail 5 more each).
 # Each trial hands at most 5 force-closure candidates to IK, and each solver is bounded by
