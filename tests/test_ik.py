@@ -290,3 +290,9 @@ def test_a_failed_plan_tries_other_ik_solutions_of_the_same_contacts():
     st.plan_and_execute = lambda o, r, t, p: tried.append(o) or False  # no path for any
     assert not st.plan_candidate(res.grasp, first, result, timings, None, counts)
     assert len(tried) == 1 + len(alts)
+
+    # a candidate whose IK fails leaves its reason in the notes (bench plan --per-query shows it)
+    st.solve_ik = lambda grasp, rng: IKOutcome(False, q, 0.012, 3, "right: in collision")
+    fresh = GraspResult.start(obj, 0, stages)
+    assert not st.try_candidate(res.grasp, fresh, timings, counts, None)
+    assert fresh.notes["ik"] == "right: in collision" and not fresh.ik["success"]

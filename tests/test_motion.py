@@ -155,3 +155,31 @@ def test_bench_plan_execute_reports_lifts_and_the_execution_speed():
         if r["planned"]:
             assert 0 < r["realtime_min"] <= r["realtime_median"] < 1000
     assert rows[-1]["realtime_min"] == rows[0]["realtime_min"]
+
+
+def test_bench_plan_per_query_says_where_and_why_each_query_ended():
+    """--per-query: one row per query with the stage it failed at ("-" when it succeeded) and
+    that stage's note, the holding screen's appended; the same queries as the object rows."""
+    from typer.testing import CliRunner
+
+    from toolkit.bench import _query_row
+    from toolkit.cli import app
+    from toolkit.objects import load_object
+    from toolkit.result import GraspResult
+
+    res = CliRunner().invoke(app, ["bench", "plan", "--objects", "rugbyball", "--seeds", "1", "--execute", "--per-query", "--json"])
+    assert res.exit_code == 0, res.output
+    (row,) = json.loads(res.stdout)
+    assert row["object"] == "rugbyball" and row["seed"] == 0
+    assert (row["failed"] == "-") == row["lifted"] and row["ik"] and row["planned"]
+    assert row["path_rad"] > 0 and row["realtime"] > 0 and 0 < row["holding_torque_nm"] < 0.7
+    if row["lifted"]:
+        assert row["reason"] == "-"
+    # a query that failed at the plan: its planning note, then the holding screen's
+    r = GraspResult.start(load_object("rugbyball"), 3, ("contacts", "ik", "plan", "execute"))
+    r.failed_stage = "planning"
+    r.notes.update(planning="the final approach to the grasp collides", holding="1 IK solution(s) skipped", ik="unused")
+    out = _query_row("rugbyball", r, execute=True)
+    assert out["failed"] == "planning" and not out["planned"] and np.isnan(out["realtime"])
+    assert out["reason"] == "the final approach to the grasp collides; 1 IK solution(s) skipped"
+    assert "lifted" not in _query_row("rugbyball", r, execute=False)

@@ -282,13 +282,14 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
     return rows
 
 
-def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None, execute: bool = False) -> list[dict]:
+def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None, execute: bool = False,
+               per_query: bool = False) -> list[dict]:
     """Every stage up to the plan (or the execution) on catalog objects, as ``toolkit grasp``
     runs it: per object, the queries whose IK was solved, those planned, the plan stage's time
     (pre-grasp, transit, re-check; median and 90th percentile), the path length and, with
     ``execute``, the lifts and the execution's real-time factor (least and median); a last
-    row ``all`` over every query.  ``planner``: a planner
-    strategy name instead of the default."""
+    row ``all`` over every query.  ``planner``: a planner strategy name instead of the
+    default.  ``per_query``: one row per query instead (:func:`_query_row`)."""
     from .catalog import catalog_names
     from .objects import load_object
     from .pipeline import resolve_pipeline, run_query
@@ -332,9 +333,40 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
         out["failed"] = ",".join(sorted({r.failed_stage for r in res if not r.success})) or "-"
         return out
 
+    if per_query:
+        return [_query_row(name, r, execute) for name, res in runs.items() for r in res]
     rows = [row(name, res) for name, res in runs.items()]
     rows.append(row("all", [r for res in runs.values() for r in res]))
     return rows
+
+
+#: the note that says why a query ended at its failed stage
+_STAGE_NOTES = {"ik": "ik", "planning": "planning", "execution": "execution"}
+
+
+def _query_row(name: str, r, execute: bool) -> dict:
+    """One query of :func:`bench_plan`: the stage it failed at ("-" when it succeeded), the
+    robot stages' outcomes, and why it ended there (the stage's note, with the holding
+    screen's when it skipped IK solutions)."""
+    planned = bool(r.plan and r.plan["success"])
+    out = {
+        "object": name,
+        "seed": r.seed,
+        "failed": r.failed_stage or "-",
+        "ik": bool(r.ik and r.ik["success"]),
+        "planned": planned,
+        "planning_ms": float(r.timings.planning),
+        "path_rad": float(np.linalg.norm(np.diff(np.asarray(r.plan["waypoints"]), axis=0), axis=1).sum()) if planned else float("nan"),
+    }
+    if execute:
+        out["holding_torque_nm"] = float("nan") if r.holding_torque_nm is None else float(r.holding_torque_nm)
+        out["lifted"] = bool(r.execution and r.execution["lifted"])
+        out["realtime"] = float("nan") if r.realtime_factor is None else float(r.realtime_factor)
+    why = [r.notes.get(_STAGE_NOTES.get(r.failed_stage or "", ""), "")]
+    if "holding" in r.notes:
+        why.append(r.notes["holding"])
+    out["reason"] = "; ".join(w for w in why if w) or "-"
+    return out
 
 
 #: the experiment ``toolkit bench runner`` runs by default

@@ -297,6 +297,7 @@ def bench_plan(
     seeds: int = typer.Option(2, min=1, help="seeds per object"),
     planner: Optional[str] = typer.Option(None, help="planner strategy (default: the pipeline's)"),
     execute: bool = typer.Option(False, "--execute", help="also execute the planned grasps in physics"),
+    per_query: bool = typer.Option(False, "--per-query", help="one row per query (stage failed at, and why) instead of per object"),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
     """Every stage up to the plan (or the execution): IK solved, planned, planning time, lifts."""
@@ -305,10 +306,11 @@ def bench_plan(
 
     with stdout_to_stderr(as_json):
         try:
-            rows = run(objects, seeds, planner, execute)
+            rows = run(objects, seeds, planner, execute, per_query)
         except ToolkitError as e:
             _fail(str(e))
-    _emit(rows, as_json, f"plan stage ({seeds} seeds per object{', executed' if execute else ''})")
+    what = "per query" if per_query else "per object"
+    _emit(rows, as_json, f"plan stage, {what} ({seeds} seeds per object{', executed' if execute else ''})")
 
 
 @bench_app.command("ik")

@@ -283,6 +283,8 @@ class RobotStages:
         prev = result.ik
         if out.success or prev is None or (not prev["success"] and out.max_error_m < prev["max_error_m"]):
             result.ik = self.ik_record(out)
+            if not out.success:
+                result.notes["ik"] = out.reason
         if not out.success:
             return False
         prog.passed("ik")
