@@ -296,3 +296,7 @@ def test_a_failed_plan_tries_other_ik_solutions_of_the_same_contacts():
     fresh = GraspResult.start(obj, 0, stages)
     assert not st.try_candidate(res.grasp, fresh, timings, counts, None)
     assert fresh.notes["ik"] == "right: in collision" and not fresh.ik["success"]
+    st.solve_ik = lambda grasp, rng: first  # a later candidate is solved: no stale reason
+    st.motion = None
+    assert st.try_candidate(res.grasp, fresh, timings, counts, type("P", (), {"passed": lambda self, s: None})())
+    assert "ik" not in fresh.notes and fresh.ik["success"]

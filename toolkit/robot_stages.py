@@ -283,7 +283,9 @@ class RobotStages:
         prev = result.ik
         if out.success or prev is None or (not prev["success"] and out.max_error_m < prev["max_error_m"]):
             result.ik = self.ik_record(out)
-            if not out.success:
+            if out.success:
+                result.notes.pop("ik", None)
+            else:
                 result.notes["ik"] = out.reason
         if not out.success:
             return False
