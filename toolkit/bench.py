@@ -293,6 +293,7 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
     from .catalog import catalog_names
     from .objects import load_object
     from .pipeline import resolve_pipeline, run_query
+    from .planning.path import path_length
     from .robot.execution import ExecutionConfig
 
     names = catalog_names() if objects == "all" else [s.strip() for s in objects.split(",") if s.strip()]
@@ -307,7 +308,7 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
         solved = [r for r in res if r.ik and r.ik["success"]]
         planned = [r for r in solved if r.plan and r.plan["success"]]
         t = [r.timings.planning for r in solved]
-        lengths = [float(np.linalg.norm(np.diff(np.asarray(r.plan["waypoints"]), axis=0), axis=1).sum()) for r in planned]
+        lengths = [path_length(r.plan["waypoints"]) for r in planned]
         out = {
             "object": label,
             "queries": len(res),
@@ -340,14 +341,12 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
     return rows
 
 
-#: the note that says why a query ended at its failed stage
-_STAGE_NOTES = {"ik": "ik", "planning": "planning", "execution": "execution"}
-
-
 def _query_row(name: str, r, execute: bool) -> dict:
     """One query of :func:`bench_plan`: the stage it failed at ("-" when it succeeded), the
     robot stages' outcomes, and why it ended there (the stage's note, with the holding
     screen's when it skipped IK solutions)."""
+    from .planning.path import path_length
+
     planned = bool(r.plan and r.plan["success"])
     out = {
         "object": name,
@@ -356,13 +355,13 @@ def _query_row(name: str, r, execute: bool) -> dict:
         "ik": bool(r.ik and r.ik["success"]),
         "planned": planned,
         "planning_ms": float(r.timings.planning),
-        "path_rad": float(np.linalg.norm(np.diff(np.asarray(r.plan["waypoints"]), axis=0), axis=1).sum()) if planned else float("nan"),
+        "path_rad": path_length(r.plan["waypoints"]) if planned else float("nan"),
     }
     if execute:
         out["holding_torque_nm"] = float("nan") if r.holding_torque_nm is None else float(r.holding_torque_nm)
         out["lifted"] = bool(r.execution and r.execution["lifted"])
         out["realtime"] = float("nan") if r.realtime_factor is None else float(r.realtime_factor)
-    why = [r.notes.get(_STAGE_NOTES.get(r.failed_stage or "", ""), "")]
+    why = [r.notes.get(r.failed_stage or "", "")]  # the robot stages' notes are named after them
     if "holding" in r.notes:
         why.append(r.notes["holding"])
     out["reason"] = "; ".join(w for w in why if w) or "-"

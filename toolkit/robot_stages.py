@@ -165,11 +165,16 @@ class RobotStages:
         t = SideTargets(side, points, normals)
         return SideProblem(self.kin, t, self.home_kin.copy(), self.ik.config.orientation_weight_m, self.clearance.get(side)), {side: t}
 
+    def _side_config(self, pb, x: np.ndarray) -> np.ndarray:
+        """The whole robot (kinematics order) with one hand's joints ``x``, the other at home."""
+        cand = self.home_kin.copy()
+        cand[pb.dofs] = x
+        return cand
+
     def _check_side(self, side: str, pb, targets, x: np.ndarray) -> tuple[float, str]:
         """PyBullet's verdict on one hand's candidate ``x`` (the other side at home): its worst
         fingertip error and why it is refused ("" when it is taken)."""
-        cand = self.home_kin.copy()
-        cand[pb.dofs] = x
+        cand = self._side_config(pb, x)
         err, _ = self.verify(cand, targets, sides=(side,))
         if err > VERIFY_TOL_M:
             return err, f"forward-kinematics check {err * 1e3:.1f} mm"
@@ -190,9 +195,7 @@ class RobotStages:
             reason = why
         if best[1] is None:  # nothing met the tolerance: report where the solver got to
             x = pb.best_x if pb.best_x is not None else self.home_kin[pb.dofs]
-            cand = self.home_kin.copy()
-            cand[pb.dofs] = x
-            best = (self.verify(cand, targets, sides=(side,))[0], x)
+            best = (self.verify(self._side_config(pb, x), targets, sides=(side,))[0], x)
         return SideOutcome(False, best[1], best[0], pb.iterations, reason)
 
     def side_alternatives(self, side: str, points: np.ndarray, normals: np.ndarray, taken: np.ndarray,
@@ -328,8 +331,6 @@ class RobotStages:
         left), up to ``search.ik_alternatives`` per hand, each whole system checked by PyBullet
         FK and for collisions.  ``side_solves`` is 1 on the first of each hand (the solver ran
         again for it), 0 after; ``iterations`` adds the rerun's to those of ``out``."""
-        if self.n_alternatives <= 0:
-            return
         q0 = self.to_kin(out.q)
         for k, s in enumerate(SIDES):
             rows = slice(3 * k, 3 * k + 3)

@@ -123,7 +123,7 @@ class GraspMotion:
     # ------------------------------------------------------------------ the path
     def plan(self, q_grasp: np.ndarray, seed: int = 0) -> MotionOutcome:
         from ..planning.base import PlanProblem
-        from ..planning.path import recheck
+        from ..planning.path import path_length, recheck
 
         t0 = time.perf_counter()
         self.checks = 0
@@ -188,5 +188,5 @@ class GraspMotion:
         diffs = np.abs(np.diff(wp, axis=0)).sum(axis=1)
         keep = np.concatenate([[True], diffs > 1e-12])  # drop repeated configurations
         wp = wp[keep]
-        length = float(np.linalg.norm(np.diff(wp, axis=0), axis=1).sum())
+        length = path_length(wp)
         return MotionOutcome(True, wp, "", (time.perf_counter() - t0) * 1e3, self.checks, length)
