@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from toolkit.robot.clearance import Clearance, SignedDistance, _box_spheres, link_spheres
+from toolkit.mesh import SignedDistance
+from toolkit.robot.clearance import Clearance, _box_spheres, link_spheres
 from toolkit.robot.handdb import hand_database, triangle_features
 from toolkit.robot.kinematics import load_kinematics
 

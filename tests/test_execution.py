@@ -1,6 +1,7 @@
-"""Grasp execution in physics (toolkit.robot.execution): a planned grasp lifts and holds; a grasp
-below the quality threshold (too little friction, or one hand's contacts gone) is not reported
-as lifted when the object slips; GIFs and frames are valid files; the World is left usable."""
+"""Grasp execution in physics (the controllers, toolkit.robot.physics, toolkit.robot.grip): a planned
+grasp lifts and holds; a grasp below the quality threshold (too little friction, or one hand's
+contacts gone) is not reported as lifted when the object slips; GIFs and frames are valid files;
+the World is left usable."""
 
 from __future__ import annotations
 
@@ -10,20 +11,15 @@ import pytest
 from PIL import Image
 
 from toolkit.contacts.metric import FerrariCanny
-from toolkit.errors import InputError
-from toolkit.robot.execution import (
-    ExecutionConfig,
-    ExecutionResult,
-    _Track,
-    approach_path,
-    _Robot,
-    balanced_grip_forces,
-    execute_grasp,
-    holding_torque,
-    write_frames,
-    write_gif,
-)
+from toolkit.errors import ConfigError, InputError
+from toolkit.failures import Failure
+from toolkit.robot.grip import balanced_grip_forces, holding_torque
+from toolkit.robot.kinematics import RobotJoints, load_kinematics
+from toolkit.robot.physics import ExecutionResult, _Track
+from toolkit.robot.pregrasp import approach_path
 from toolkit.robot.world import World
+from toolkit.strategies import CONTROLLER
+from toolkit.viz import write_frames, write_gif
 
 SEEDS = (3, 4, 5, 6, 8, 10)  # rugbyball seeds whose grasps the IK solved when this was written
 
@@ -103,13 +99,29 @@ def test_no_balanced_forces_without_force_closure():
     assert balanced_grip_forces(pts, inward, np.zeros(3), np.zeros(3), mu=0.4, min_normal=1.0) is None
 
 
-def test_config_is_strict_and_frozen():
+def _joints(world) -> RobotJoints:
+    return RobotJoints.create(world.model, load_kinematics())
+
+
+def execute(world, path, mass_kg: float, friction: float = 0.4, controller: str = "balanced_grip", rng=None,
+            record: bool = False, **cfg) -> ExecutionResult:
+    """The grasp run by a controller as the execute stage runs it (the grip planned with the
+    object's own friction)."""
+    c = CONTROLLER.build({"name": controller, **cfg})
+    return c.execute(world, np.atleast_2d(path), mass_kg=mass_kg, friction=friction, assumed_mu=friction,
+                     kinematics=_joints(world), record=record, rng=rng)
+
+
+def test_controller_config_is_strict_and_frozen():
+    with pytest.raises(ConfigError, match="lift_cm"):
+        CONTROLLER.build({"name": "balanced_grip", "lift_cm": 10})
+    with pytest.raises(ConfigError, match="grip_safety"):  # the equal grip plans no forces
+        CONTROLLER.build({"name": "equal_grip", "grip_safety": 2.0})
+    c = CONTROLLER.build("balanced_grip")
     with pytest.raises(ValueError):
-        ExecutionConfig(lift_cm=10)
-    cfg = ExecutionConfig()
-    with pytest.raises(ValueError):
-        cfg.lift_m = 0.2
-    assert cfg.mu == 0.4 and cfg.lift_m == 0.10 and cfg.hold_s == 2.0
+        c.config.lift_m = 0.2
+    assert c.config.lift_m == 0.10 and c.config.hold_s == 2.0 and c.finger_torque_limit_nm() == 0.7
+    assert CONTROLLER.build({"name": "equal_grip", "camera_offset_m": [0, 1, 0.5]}).config.camera_offset_m == [0, 1, 0.5]
 
 
 def test_write_gif_and_frames(tmp_path):
@@ -131,16 +143,18 @@ def test_execute_rejects_bad_input():
     with World() as w:
         q = w.model.home
         with pytest.raises(InputError, match="no object"):
-            execute_grasp(w, q[None], mass_kg=1.0)
+            execute(w, q[None], mass_kg=1.0)
         w.load_object(_box(), support=True, interior=False)
         with pytest.raises(InputError, match="path must be"):
-            execute_grasp(w, q[:10][None], mass_kg=1.0)
+            execute(w, q[:10][None], mass_kg=1.0)
         bad = q.copy()
         bad[0] = w.model.upper[0] + 1.0
         with pytest.raises(InputError, match="joint limits"):
-            execute_grasp(w, bad[None], mass_kg=1.0)
+            execute(w, bad[None], mass_kg=1.0)
         with pytest.raises(InputError, match="mass_kg"):
-            execute_grasp(w, q[None], mass_kg=0.0)
+            execute(w, q[None], mass_kg=0.0)
+        with pytest.raises(InputError, match="friction"):
+            execute(w, q[None], mass_kg=1.0, friction=0.0)
 
 
 def test_an_object_that_topples_while_settling_is_reported_not_at_rest():
@@ -151,12 +165,14 @@ def test_an_object_that_topples_while_settling_is_reported_not_at_rest():
     slab = trimesh.creation.box([0.3, 0.02, 0.4], transform=_at([0.0, 0.55, 0.3]) @ trimesh.transformations.rotation_matrix(0.25, [1, 0, 0]))
     with World() as w:
         w.load_object(slab, support=True, interior=False)
-        ex = execute_grasp(w, w.model.home[None], mass_kg=1.0, config=ExecutionConfig(settle_s=0.5, hold_s=0.0))
+        ex = execute(w, w.model.home[None], mass_kg=1.0, settle_s=0.5, hold_s=0.0)
         assert not ex.lifted and ex.reason.startswith("the object is not at rest on its support"), ex.reason
+        assert ex.failure is Failure.NOT_AT_REST
     with World() as w:
         w.load_object(_box(), support=True, interior=False)
-        ex = execute_grasp(w, w.model.home[None], mass_kg=1.0, config=ExecutionConfig(settle_s=0.5, hold_s=0.0))
+        ex = execute(w, w.model.home[None], mass_kg=1.0, settle_s=0.5, hold_s=0.0)
         assert not ex.lifted and "not at rest" not in ex.reason, ex.reason
+        assert ex.failure not in (None, Failure.NOT_AT_REST)
 
 
 def _box():
@@ -176,7 +192,7 @@ def _at(xyz):
 def planned():
     """An IK-solved rugby-ball grasp, built the way the toolkit builds it (run_query)."""
     from toolkit.objects import load_object
-    from toolkit.pipeline import run_query
+    from toolkit.query import run_query
 
     obj = load_object("rugbyball")
     for seed in SEEDS:
@@ -194,11 +210,11 @@ def world(planned):
         yield w
 
 
-def _run(world, planned, q=None, **cfg):
+def _run(world, planned, q=None, friction: float = 0.4, **cfg):
     obj, res = planned
     q = np.array(res.ik["q"]) if q is None else q
     path = approach_path(world, q)
-    return execute_grasp(world, path, mass_kg=obj.mass_kg, config=ExecutionConfig(**cfg))
+    return execute(world, path, mass_kg=obj.mass_kg, friction=friction, **cfg)
 
 
 def _quality(res, mu: float, rows=slice(None)):
@@ -212,7 +228,7 @@ def test_holding_torque_grows_with_the_weight_and_falls_with_friction(world, pla
     force: the optimum scales), never higher with more friction, infinite without friction to
     hold with, and within the Allegro's rated torque for the rugby ball's own 0.44 kg."""
     obj, res = planned
-    robot = _Robot.create(world)
+    robot = _joints(world)
     q = np.array(res.ik["q"])
     mesh = world.object_mesh
     t1 = holding_torque(robot, q, mesh, 1.0, 0.4, 0.0)
@@ -221,18 +237,18 @@ def test_holding_torque_grows_with_the_weight_and_falls_with_friction(world, pla
     assert holding_torque(robot, q, mesh, 1.0, 0.8, 0.0) <= t1 * (1 + 1e-6)
     assert holding_torque(robot, q, mesh, 1.0, 0.4, 3.0) >= t1 * (1 - 1e-6)  # pressing harder costs torque
     assert holding_torque(robot, q, mesh, 1.0, 1e-4, 0.0) == np.inf
-    assert holding_torque(robot, q, mesh, obj.mass_kg, 0.4, 0.0) <= ExecutionConfig().finger_torque_nm
+    assert holding_torque(robot, q, mesh, obj.mass_kg, 0.4, 0.0) <= CONTROLLER.build("balanced_grip").finger_torque_limit_nm()
 
 
 def test_pregrasp_retreats_each_palm_along_its_direction(world, planned):
     """pregrasp_candidates: per opening, one pre-grasp per APPROACH_DIRECTIONS, in that order;
     each palm ends retreat_m from its grasp pose (orientation kept): ``up`` straight up, ``out``
     away from the object's centre and never downwards."""
-    from toolkit.robot.execution import APPROACH_DIRECTIONS, pregrasp_candidates
+    from toolkit.robot.pregrasp import APPROACH_DIRECTIONS, pregrasp_candidates
 
     obj, res = planned
     q = np.array(res.ik["q"])
-    robot = _Robot.create(world)
+    robot = _joints(world)
     kin = robot.kin
 
     def palms(x):
@@ -241,7 +257,7 @@ def test_pregrasp_retreats_each_palm_along_its_direction(world, planned):
 
     at = palms(q)
     centre = np.asarray(world.object_mesh.bounds).mean(axis=0)
-    cands = list(pregrasp_candidates(world, q, (0.3, 0.0), 0.08))
+    cands = list(pregrasp_candidates(world, robot, q, (0.3, 0.0), 0.08))
     assert len(cands) == 2 * len(APPROACH_DIRECTIONS) and APPROACH_DIRECTIONS[-1] == "out"
     for k, (pre, _) in enumerate(cands):
         direction = APPROACH_DIRECTIONS[k % len(APPROACH_DIRECTIONS)]
@@ -262,10 +278,10 @@ def test_fingers_that_cannot_push_into_the_surface_hold_their_angles(world, plan
     the inward normal gets no squeeze offset and every joint at the rated torque (a post); the
     others push with one joint.  At 90 deg every finger pushes, as the angle test never fails."""
     from toolkit.robot.description import FINGERS, SIDES
-    from toolkit.robot.execution import contact_jacobians, inward_normals, pad_normals, plan_grip
+    from toolkit.robot.grip import contact_jacobians, inward_normals, pad_normals, plan_grip
 
     obj, res = planned
-    robot = _Robot.create(world)
+    robot = _joints(world)
     q = np.array(res.ik["q"])
     pts, pad = pad_normals(robot, q)
     inward = inward_normals(world.object_mesh, pts, pad)
@@ -277,8 +293,9 @@ def test_fingers_that_cannot_push_into_the_surface_hold_their_angles(world, plan
     com = np.asarray(world.object_mesh.center_mass)
     cut = float(np.median(angles))
     for limit_deg in (cut, 90.0):
-        cfg = ExecutionConfig(push_max_angle_deg=limit_deg)
-        grip = plan_grip(robot, cfg, q, world.object_mesh, com, obj.mass_kg, base)
+        controller = CONTROLLER.build({"name": "balanced_grip", "push_max_angle_deg": limit_deg})
+        cfg = controller.config
+        grip = plan_grip(robot, controller.grip_params(0.4), q, world.object_mesh, com, obj.mass_kg, base)
         for i, key in enumerate((s, f) for s in SIDES for f in FINGERS):
             idx = robot.finger[key]
             pushing = np.flatnonzero(grip.offset[idx])
@@ -287,6 +304,16 @@ def test_fingers_that_cannot_push_into_the_surface_hold_their_angles(world, plan
             else:
                 assert len(pushing) == 1 and abs(grip.offset[idx][pushing[0]]) == cfg.squeeze_rad, (key, angles[i])
     assert min(angles) <= cut < max(angles)  # both kinds occur at the cut
+
+
+def _query(obj, pipe, stages, session):
+    """The loop of a query on ``obj`` (toolkit.query._Query), not yet searched."""
+    import time
+
+    from toolkit.query import _Query
+    from toolkit.robot.description import default_description
+
+    return _Query(obj, pipe, 0, stages, default_description(), False, session, time.perf_counter())
 
 
 def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
@@ -298,54 +325,55 @@ def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
     import dataclasses
 
     from toolkit.pipeline import resolve_pipeline
-    from toolkit.result import GraspResult
-    from toolkit.robot.description import default_description
-    from toolkit.robot_stages import IKOutcome, RobotStages
+    from toolkit.stages import Candidate, IKOutcome, Session
 
     obj, res = planned
     q = np.array(res.ik["q"])
-    out = IKOutcome(True, q, 0.001, 1)
+    out = IKOutcome(q=q, max_error_m=0.001, iterations=1)
+    cand = Candidate(res.grasp).with_ik(out)
     stages = ("contacts", "ik", "plan", "execute")
     # no other IK solutions of the same contacts here: the fallback's order is what is tested
-    pipe = resolve_pipeline({"execution": {"screen_max_skips": 2}, "search": {"ik_alternatives": 0}})
-    light = RobotStages(obj, pipe, default_description(), stages)
-    result = GraspResult.start(obj, 0, stages)
-    assert not light.skip_unheld(res.grasp, out, result)
-    assert light.fallbacks == [] and "holding" not in result.notes
-    heavy = RobotStages(dataclasses.replace(obj, mass_kg=40.0), pipe, default_description(), stages)
-    assert heavy.skip_unheld(res.grasp, out, result) and heavy.skip_unheld(res.grasp, out, result)
-    assert not heavy.skip_unheld(res.grasp, out, result)  # the cap: the next solution goes on
-    (tau, _, grasp, kept), second = heavy.fallbacks
-    assert tau == pytest.approx(40.0 / obj.mass_kg * light.holding_torque(q), rel=1e-3)
-    assert grasp is res.grasp and kept is out
-    assert "2 IK solution(s) skipped" in result.notes["holding"]
-    # the end of a search with nothing executed: the kept solutions are planned in the order of
-    # their torque until one has a path, which is executed (here the first has none)
-    out2 = IKOutcome(True, q + 0.0, 0.001, 1)
-    heavy.fallbacks = [(tau, 1, grasp, out), (0.5 * tau, 2, grasp, out2)]
-    ran = []
+    pipe = resolve_pipeline({"search": {"screen_max_skips": 2, "ik_alternatives": 0}})
+    with Session() as session:
+        light = _query(obj, pipe, stages, session)
+        assert not light.skip_unheld(cand)
+        assert light.fallbacks == [] and "holding" not in light.result.notes
+        light_tau = session.holding_torque(q, 0.4)
+        heavy = _query(dataclasses.replace(obj, mass_kg=40.0), pipe, stages, session)
+        result = heavy.result
+        assert heavy.skip_unheld(cand) and heavy.skip_unheld(cand)
+        assert not heavy.skip_unheld(cand)  # the cap: the next solution goes on
+        (tau, _, kept), second = heavy.fallbacks
+        assert tau == pytest.approx(40.0 / obj.mass_kg * light_tau, rel=1e-3)
+        assert kept is cand and kept.grasp is res.grasp
+        assert "2 IK solution(s) skipped" in result.notes["holding"]
+        # the end of a search with nothing executed: the kept solutions are planned in the order of
+        # their torque until one has a path, which is executed (here the first has none)
+        cand2 = Candidate(res.grasp).with_ik(IKOutcome(q=q + 0.0, max_error_m=0.001, iterations=1))
+        heavy.fallbacks = [(tau, 1, cand), (0.5 * tau, 2, cand2)]
+        ran = []
 
-    def plan_and_execute(o, r, t, p):
-        ran.append(o)
-        heavy.stop = len(ran) == 2  # the second one planned: it was executed
-        return False
+        def plan_and_execute(c):
+            ran.append(c)
+            heavy.stop = len(ran) == 2  # the second one planned: it was executed
+            return False
 
-    heavy.plan_and_execute = plan_and_execute
-    assert heavy.try_fallback(result, None, None) is res.grasp
-    assert ran == [out2, out] and heavy.fallbacks == []
-    assert heavy.try_fallback(result, None, None) is None and len(ran) == 2
-    heavy.stop, ran[:] = False, []
-    heavy.fallbacks = [(tau, 1, grasp, out), (2 * tau, 2, grasp, out2)]
-    heavy.plan_and_execute = lambda o, r, t, p: ran.append(o) or False  # no path for either
-    assert heavy.try_fallback(result, None, None) is res.grasp
-    assert ran == [out, out2] and result.ik["q"] == [float(v) for v in q]  # reported: the least torque
-    heavy.fallbacks, heavy.stop = [(tau, 1, grasp, out)], True  # something was executed: nothing to do
-    assert heavy.try_fallback(result, None, None) is None and len(ran) == 2
-    off = RobotStages(dataclasses.replace(obj, mass_kg=40.0), resolve_pipeline({"execution": {"screen_holding": False}}),
-                      default_description(), stages)
-    assert not off.skip_unheld(res.grasp, out, result)
-    no_exec = RobotStages(dataclasses.replace(obj, mass_kg=40.0), pipe, default_description(), stages[:3])
-    assert not no_exec.skip_unheld(res.grasp, out, result)
+        heavy.plan_and_execute = plan_and_execute
+        assert heavy.try_fallback() is res.grasp
+        assert ran == [cand2, cand] and heavy.fallbacks == []
+        assert heavy.try_fallback() is None and len(ran) == 2
+        heavy.stop, ran[:] = False, []
+        heavy.fallbacks = [(tau, 1, cand), (2 * tau, 2, cand2)]
+        heavy.plan_and_execute = lambda c: ran.append(c) or False  # no path for either
+        assert heavy.try_fallback() is res.grasp
+        assert ran == [cand, cand2] and result.ik["q"] == [float(v) for v in q]  # reported: the least torque
+        heavy.fallbacks, heavy.stop = [(tau, 1, cand)], True  # something was executed: nothing to do
+        assert heavy.try_fallback() is None and len(ran) == 2
+        heavy_obj = dataclasses.replace(obj, mass_kg=40.0)
+        off = _query(heavy_obj, resolve_pipeline({"search": {"screen_holding": False}}), stages, session)
+        assert not off.skip_unheld(cand)
+        no_exec = _query(heavy_obj, pipe, stages[:3], session)
+        assert not no_exec.skip_unheld(cand)
 
 
 @pytest.mark.slow
@@ -354,14 +382,16 @@ def test_a_grasp_too_heavy_for_the_fingers_is_executed_last_and_not_lifted(plann
     goes on, and the grasp executed is reported (its grasp, IK and plan) with its verdict."""
     import dataclasses
 
-    from toolkit.pipeline import resolve_pipeline, run_query
+    from toolkit.pipeline import resolve_pipeline
+
+    from toolkit.query import run_query
 
     obj, res = planned
     heavy = dataclasses.replace(obj, mass_kg=40.0)
-    out = run_query(heavy, resolve_pipeline({"execution": {"screen_max_skips": 1}}), seed=res.seed, stages="execute")
+    out = run_query(heavy, resolve_pipeline({"search": {"screen_max_skips": 1}}), seed=res.seed, stages="execute")
     assert "1 IK solution(s) skipped" in out.notes["holding"]
     assert out.failed_stage == "execution" and not out.execution["lifted"]
-    assert out.holding_torque_nm > ExecutionConfig().finger_torque_nm
+    assert out.holding_torque_nm > CONTROLLER.build("balanced_grip").finger_torque_limit_nm()
     assert out.plan["success"] and np.allclose(out.plan["waypoints"][-1], out.ik["q"])
 
 
@@ -374,8 +404,8 @@ def test_planned_grasp_lifts_and_holds(world, planned):
     before = world.collisions(q, allowed_object_links=world.touch_links, margin=0.003)
     out = _run(world, planned)
     assert isinstance(out, ExecutionResult)
-    assert out.lifted, out.reason
-    assert out.reason == ""
+    assert out.lifted and out.held, out.reason
+    assert out.reason == "" and out.failure is None
     assert out.lift_height_m == pytest.approx(0.10, abs=0.01)
     assert out.object_displacement_m < 0.01
     assert out.held_s >= 2.0 + 0.10 / 0.10  # the lift and the whole hold
@@ -399,14 +429,14 @@ def test_planned_grasp_lifts_and_holds(world, planned):
 @pytest.mark.slow
 @pytest.mark.ci
 def test_grasp_below_threshold_slips_and_is_not_lifted(world, planned):
-    """The same contacts with friction 0.1 instead of 0.4: the grasp's quality falls below the
-    acceptance threshold, and in physics the object slips out: not reported as lifted."""
+    """The same contacts on an object of friction 0.1 instead of 0.4: the grasp's quality falls
+    below the acceptance threshold, and in physics the object slips out: not reported as lifted."""
     _, res = planned
     low = _quality(res, mu=0.1)
     assert low.value < res.grasp.quality.threshold <= res.grasp.quality.value
-    out = _run(world, planned, mu=0.1)
-    assert not out.lifted
-    assert out.object_displacement_m > ExecutionConfig().drop_tolerance_m
+    out = _run(world, planned, friction=0.1)
+    assert not out.lifted and out.failure in (Failure.SLIPPED, Failure.NOT_RAISED)
+    assert out.object_displacement_m > CONTROLLER.build("balanced_grip").config.drop_tolerance_m
     assert "relative to the hands" in out.reason or "rose" in out.reason
 
 
@@ -422,7 +452,7 @@ def test_one_hands_contacts_removed_is_not_lifted(world, planned):
     last = path[-1].copy()
     last[left] = path[0][left]
     path = np.vstack([path[:-1], last])
-    out = execute_grasp(world, path, mass_kg=planned[0].mass_kg)
+    out = execute(world, path, mass_kg=planned[0].mass_kg)
     assert not out.lifted
     assert out.contacts_at_end <= 3
 
@@ -431,8 +461,7 @@ def test_one_hands_contacts_removed_is_not_lifted(world, planned):
 def test_test_wrenches_are_applied_and_held(world, planned):
     obj, res = planned
     path = approach_path(world, np.array(res.ik["q"]))
-    cfg = ExecutionConfig(test_wrenches=True, test_force_fraction=0.3)
-    out = execute_grasp(world, path, mass_kg=obj.mass_kg, config=cfg, rng=np.random.default_rng(1))
+    out = execute(world, path, mass_kg=obj.mass_kg, test_wrenches=True, test_force_fraction=0.3, rng=np.random.default_rng(1))
     assert sorted(out.wrenches) == sorted(["+fx", "-fx", "+fy", "-fy", "+fz", "-fz", "+tx", "-tx", "+ty", "-ty", "+tz", "-tz"])
     assert out.wrenches != ["+fx", "-fx", "+fy", "-fy", "+fz", "-fz", "+tx", "-tx", "+ty", "-ty", "+tz", "-tz"]
     assert out.lifted, out.reason
@@ -444,8 +473,7 @@ def test_recorded_execution_makes_a_gif(planned, tmp_path):
     with World(visuals=True) as w:
         w.load_object(obj.mesh)
         path = approach_path(w, np.array(res.ik["q"]))
-        cfg = ExecutionConfig(hold_s=0.5, fps=4, frame_width=96, frame_height=72)
-        out = execute_grasp(w, path, mass_kg=obj.mass_kg, config=cfg, record=True)
+        out = execute(w, path, mass_kg=obj.mass_kg, hold_s=0.5, fps=4, frame_width=96, frame_height=72, record=True)
         n_bodies = p.getNumBodies(physicsClientId=w.client)
     assert out.lifted, out.reason
     assert len(out.frames) == pytest.approx(out.sim_time_s * 4, abs=1.5)
@@ -455,6 +483,6 @@ def test_recorded_execution_makes_a_gif(planned, tmp_path):
     f = out.frames[-1].astype(int)
     assert np.count_nonzero((f[..., 0] > 150) & (f[..., 1] > 70) & (f[..., 1] < 170) & (f[..., 2] < 90)) > 20
     assert n_bodies == 4  # robot, static object, support, dynamic body: the visual proxy is removed
-    gif = write_gif(out.frames, tmp_path / "execution.gif", fps=cfg.fps)
+    gif = write_gif(out.frames, tmp_path / "execution.gif", fps=4)
     with Image.open(gif) as im:
         assert im.n_frames == len(out.frames)

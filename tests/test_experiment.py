@@ -346,15 +346,15 @@ def test_a_trial_that_raises_is_recorded_and_the_run_goes_on(tmp_path):
 
 
 def test_an_exception_inside_run_query_becomes_a_crash_row(tmp_path, monkeypatch):
-    import toolkit.pipeline
+    import toolkit.query
     from toolkit.runner import run
 
-    real = toolkit.pipeline.run_query
+    real = toolkit.query.run_query
 
-    def flaky(obj, pipeline, seed, stages):
+    def flaky(obj, pipeline, seed, stages, session=None):
         if seed == calls["bad"]:
             raise RuntimeError("simulated solver bug")
-        return real(obj, pipeline, seed=seed, stages=stages)
+        return real(obj, pipeline, seed=seed, stages=stages, session=session)
 
     from toolkit.experiment import load_experiment
     from toolkit.runner import run_experiment
@@ -362,7 +362,7 @@ def test_an_exception_inside_run_query_becomes_a_crash_row(tmp_path, monkeypatch
     path = write(tmp_path / "f.yaml", {**BASE, "name": "flaky", "trials": 3, "output": str(tmp_path / "out")})
     exp = load_experiment(path)
     calls = {"bad": exp.trial_seed("rugbyball", 1)}
-    monkeypatch.setattr(toolkit.pipeline, "run_query", flaky)
+    monkeypatch.setattr(toolkit.query, "run_query", flaky)
     outcome = run(exp, progress=False, report=False)
     rows = read_rows(tmp_path / "out" / "trials.csv")
     assert [r["failed_stage"] for r in rows] == ["", "crash", ""]

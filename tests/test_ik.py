@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from toolkit.linalg import cross3, skew
-from toolkit.registry import IK
+from toolkit.strategies import IK
 from toolkit.robot.description import FINGERS, default_description
 from toolkit.robot.ik import IKWorld, SideProblem, kabsch
 from toolkit.robot.kinematics import load_kinematics
@@ -153,45 +153,44 @@ def test_residual_jacobian_matches_finite_differences(setup):
 
 
 def test_search_skips_the_neighbours_of_triplets_whose_ik_failed():
-    """RobotStages.excluded: a triplet is skipped when it failed, and, with a positive
-    exclusion radius, when each of its contacts lies within the radius of the same finger's
-    contact in a failed triplet; farther triplets, and with radius 0 the neighbours, are kept."""
-    from types import SimpleNamespace
-
+    """TripletExclusion: a triplet is skipped when it failed, and, with a positive exclusion
+    radius, when each of its contacts lies within the radius of the same finger's contact in a
+    failed triplet; farther triplets, and with radius 0 the neighbours, are kept."""
+    from toolkit.contacts.search import TripletExclusion
     from toolkit.contacts.types import Triplets
-    from toolkit.robot_stages import RobotStages
 
     pts = np.array([[0.0, 0, 0], [0.05, 0, 0], [0.1, 0, 0],  # the failed triplet
                     [0.0, 0.01, 0], [0.05, 0.01, 0], [0.1, 0.01, 0],  # 1 cm beside it
                     [0.0, 0.06, 0]])  # a thumb 6 cm away
     trip = Triplets("right", 0, np.array([[0, 1, 2], [3, 4, 5], [6, 4, 5], [3, 4, 0]]), np.zeros(4))
 
-    def stages(radius):
-        st = SimpleNamespace(_failed={"right": {(0, 1, 2)}, "left": set()}, _masks={}, exclusion_radius_m=radius,
-                             _failed_pts={"right": [pts[[0, 1, 2]].ravel()], "left": []})
-        return lambda t, points=None: RobotStages.excluded(st, t, points)
+    def excluded(radius):
+        ex = TripletExclusion(pts, radius)
+        ex.add("right", (0, 1, 2), pts[[0, 1, 2]])
+        return ex.excluded(trip).tolist()
 
-    assert stages(0.02)(trip, pts).tolist() == [True, True, False, False]  # the last: a finger on the wrong role
-    assert stages(0.0)(trip, pts).tolist() == [True, False, False, False]
-    assert stages(0.02)(trip).tolist() == [True, False, False, False]  # no points: exact matches only
+    assert excluded(0.02) == [True, True, False, False]  # the last: a finger on the wrong role
+    assert excluded(0.0) == [True, False, False, False]
+    left = Triplets("left", 0, trip.idx, np.zeros(4))
+    ex = TripletExclusion(pts, 0.02)
+    ex.add("right", (0, 1, 2), pts[[0, 1, 2]])
+    assert ex.excluded(left).tolist() == [False] * 4  # the other hand's triplets are its own
 
 
 def test_a_new_search_pass_keeps_failed_triplets_but_not_their_neighbourhoods():
-    """RobotStages.new_pass (the looser sampler's pass): exact failures stay excluded, the
+    """TripletExclusion.new_pass (the looser sampler's pass): exact failures stay excluded, the
     triplets next to them are offered again; cross_slice's relaxed() is that looser sampler."""
-    from types import SimpleNamespace
-
+    from toolkit.contacts.search import TripletExclusion
     from toolkit.contacts.types import Triplets
-    from toolkit.registry import SAMPLER
-    from toolkit.robot_stages import RobotStages
+    from toolkit.strategies import SAMPLER
 
     pts = np.array([[0.0, 0, 0], [0.05, 0, 0], [0.1, 0, 0], [0.0, 0.01, 0], [0.05, 0.01, 0], [0.1, 0.01, 0]])
     trip = Triplets("right", 0, np.array([[0, 1, 2], [3, 4, 5]]), np.zeros(2))
-    st = SimpleNamespace(_failed={"right": {(0, 1, 2)}, "left": set()}, _masks={}, exclusion_radius_m=0.02,
-                         _failed_pts={"right": [pts[[0, 1, 2]].ravel()], "left": []})
-    assert RobotStages.excluded(st, trip, pts).tolist() == [True, True]
-    RobotStages.new_pass(st)
-    assert RobotStages.excluded(st, trip, pts).tolist() == [True, False]
+    ex = TripletExclusion(pts, 0.02)
+    ex.add("right", (0, 1, 2), pts[[0, 1, 2]])
+    assert ex.excluded(trip).tolist() == [True, True]
+    ex.new_pass()
+    assert ex.excluded(trip).tolist() == [True, False]
 
     strict = SAMPLER.build({"name": "cross_slice", "min_axial_normal": 0.4, "relaxed_min_axial_normal": 0.0})
     loose = strict.relaxed()
@@ -206,7 +205,7 @@ def test_the_mask_shell_is_reached_by_a_pinch():
     """End to end up to IK on the thin-walled mask (seed 0): the end-cap pass leaves its thin
     ends to the pinch pass, whose grasp the robot reaches: each hand's thumb on the outer face
     of its end, both fingers on the inner face, every fingertip within 5 mm."""
-    from toolkit.pipeline import run_query
+    from toolkit.query import run_query
 
     r = run_query("ironmanmask", seed=0, stages="ik")
     assert r.success and r.ik["success"] and r.ik["max_error_m"] <= 0.005
@@ -231,72 +230,86 @@ def test_bench_ik_checks_collisions_and_reports_whole_system_queries():
 
 
 def test_a_failed_plan_tries_other_ik_solutions_of_the_same_contacts():
-    """RobotStages.alternatives: other solutions of the same six contacts, one hand changed at
-    a time, each at most search.ik_alternatives per hand, distinct from the first, verified
-    here independently (PyBullet's fingertip positions, a full collision query).  plan_candidate
-    plans them in turn when the first has no path and reports the one that was planned."""
+    """IKStage.alternatives: other solutions of the same six contacts, one hand changed at a
+    time, each at most search.ik_alternatives per hand, distinct from the first, verified here
+    independently (PyBullet's fingertip positions, a full collision query).  The query plans
+    them in turn when the first has no path and reports the one that was planned."""
+    import time
+
+    from toolkit.contacts.search import TripletExclusion
+    from toolkit.failures import Failure
     from toolkit.objects import load_object
-    from toolkit.pipeline import resolve_pipeline, run_query
-    from toolkit.result import GraspResult
-    from toolkit.robot_stages import ALT_DISTINCT_RAD, VERIFY_TOL_M, IKOutcome, RobotStages
+    from toolkit.pipeline import resolve_pipeline
+    from toolkit.query import _Query, run_query
+    from toolkit.stages import Candidate, IKOutcome, Session
+    from toolkit.tolerances import ALT_DISTINCT_RAD, FK_CHECK_TOL_M
 
     obj = load_object("rugbyball")
     res = run_query(obj, seed=0, stages="ik")
     assert res.ik["success"]
     q = np.array(res.ik["q"])
-    first = IKOutcome(True, q, res.ik["max_error_m"], 1)
+    first = Candidate(res.grasp).with_ik(IKOutcome(q=q, max_error_m=res.ik["max_error_m"], iterations=1))
     stages = ("contacts", "ik", "plan")
-    st = RobotStages(obj, resolve_pipeline({"search": {"ik_alternatives": 2}}), default_description(), stages)
-    alts = list(st.alternatives(res.grasp, first, np.random.default_rng(0)))
-    assert alts, "the rugby ball's grasp has more than one IK solution"
-    world, model = st.world, st.model
-    sides = {s: model.indices([*model.arm_joints[s], *(j for f in model.finger_joints[s].values() for j in f)])
-             for s in ("right", "left")}
-    per_side = {"right": 0, "left": 0}
-    for a in alts:
-        assert a.success and a.max_error_m <= VERIFY_TOL_M
-        changed = [s for s, idx in sides.items() if np.abs(a.q[idx] - q[idx]).max() > ALT_DISTINCT_RAD]
-        assert len(changed) == 1  # one hand at a time, the other as it was
-        other = "left" if changed[0] == "right" else "right"
-        assert np.abs(a.q[sides[other]] - q[sides[other]]).max() < 1e-12
-        per_side[changed[0]] += 1
-        pts = world.contact_points(a.q)
-        for k, s in enumerate(("right", "left")):
-            for i, f in enumerate(FINGERS):
-                assert np.linalg.norm(pts[(s, f)] - res.grasp.points[3 * k + i]) <= VERIFY_TOL_M
-        assert world.collisions(a.q, allowed_object_links=world.touch_links) == []
-    assert max(per_side.values()) <= 2
-    for i, a in enumerate(alts):  # distinct from each other too
-        for b in alts[:i]:
-            assert np.abs(a.q - b.q).max() > ALT_DISTINCT_RAD
-    none = RobotStages(obj, resolve_pipeline({"search": {"ik_alternatives": 0}}), default_description(), stages)
-    assert list(none.alternatives(res.grasp, first, np.random.default_rng(0))) == []
 
-    # the first has no path, the next one has: that one is reported
-    tried = []
+    def query(pipe, session):
+        return _Query(obj, pipe, 0, stages, default_description(), False, session, time.perf_counter())
 
-    def plan_and_execute(o, r, t, p):
-        tried.append(o)
-        return len(tried) == 2
+    with Session() as session:
+        st = query(resolve_pipeline({"search": {"ik_alternatives": 2}}), session)
+        alts = list(st.ik.alternatives(first, session, 2))
+        assert alts, "the rugby ball's grasp has more than one IK solution"
+        world, model = session.world, session.model
+        sides = {s: model.indices([*model.arm_joints[s], *(j for f in model.finger_joints[s].values() for j in f)])
+                 for s in ("right", "left")}
+        per_side = {"right": 0, "left": 0}
+        for a in alts:
+            assert a.ok and a.max_error_m <= FK_CHECK_TOL_M
+            changed = [s for s, idx in sides.items() if np.abs(a.q[idx] - q[idx]).max() > ALT_DISTINCT_RAD]
+            assert len(changed) == 1  # one hand at a time, the other as it was
+            other = "left" if changed[0] == "right" else "right"
+            assert np.abs(a.q[sides[other]] - q[sides[other]]).max() < 1e-12
+            per_side[changed[0]] += 1
+            pts = world.contact_points(a.q)
+            for k, s in enumerate(("right", "left")):
+                for i, f in enumerate(FINGERS):
+                    assert np.linalg.norm(pts[(s, f)] - res.grasp.points[3 * k + i]) <= FK_CHECK_TOL_M
+            assert world.collisions(a.q, allowed_object_links=world.touch_links) == []
+        assert max(per_side.values()) <= 2
+        for i, a in enumerate(alts):  # distinct from each other too
+            for b in alts[:i]:
+                assert np.abs(a.q - b.q).max() > ALT_DISTINCT_RAD
+        none = query(resolve_pipeline({"search": {"ik_alternatives": 0}}), session)
+        assert list(none.ik.alternatives(first, session, 0)) == []
 
-    st.plan_and_execute = plan_and_execute
-    result = GraspResult.start(obj, 0, stages)
-    timings = type("T", (), {"ik": 0.0})()
-    counts = {"ik_calls": 0}
-    assert st.plan_candidate(res.grasp, first, result, timings, None, counts)
-    assert tried[0] is first and np.allclose(tried[1].q, alts[0].q)
-    assert result.ik["q"] == [float(v) for v in alts[0].q] and counts["ik_calls"] == 1 and timings.ik > 0
-    tried.clear()
-    st.plan_and_execute = lambda o, r, t, p: tried.append(o) or False  # no path for any
-    assert not st.plan_candidate(res.grasp, first, result, timings, None, counts)
-    assert len(tried) == 1 + len(alts)
+        # the first has no path, the next one has: that one is reported
+        st = query(resolve_pipeline({"search": {"ik_alternatives": 2}}), session)
+        tried = []
 
-    # a candidate whose IK fails leaves its reason in the notes (bench plan --per-query shows it)
-    st.solve_ik = lambda grasp, rng: IKOutcome(False, q, 0.012, 3, "right: in collision")
-    fresh = GraspResult.start(obj, 0, stages)
-    assert not st.try_candidate(res.grasp, fresh, timings, counts, None)
-    assert fresh.notes["ik"] == "right: in collision" and not fresh.ik["success"]
-    st.solve_ik = lambda grasp, rng: first  # a later candidate is solved: no stale reason
-    st.motion = None
-    assert st.try_candidate(res.grasp, fresh, timings, counts, type("P", (), {"passed": lambda self, s: None})())
-    assert "ik" not in fresh.notes and fresh.ik["success"]
+        def plan_and_execute(c):
+            tried.append(c.ik)
+            return len(tried) == 2
+
+        st.plan_and_execute = plan_and_execute
+        assert st.plan_candidate(first)
+        assert tried[0] is first.ik and np.allclose(tried[1].q, alts[0].q)
+        assert st.result.ik["q"] == [float(v) for v in alts[0].q] and st.counts["ik_calls"] == 1
+        assert st.result.timings.ik > 0
+        tried.clear()
+        st.plan_and_execute = lambda c: tried.append(c.ik) or False  # no path for any
+        assert not st.plan_candidate(first)
+        assert len(tried) == 1 + len(alts)
+
+        # a candidate whose IK fails leaves its reason in the notes (bench plan --per-query shows it),
+        # and a fresh failure of one hand's triplet is reported to the search
+        fresh = query(resolve_pipeline({}), session)
+        fresh.exclusion = TripletExclusion(np.zeros((0, 3)), 0.0)
+        failed = IKOutcome(failure=Failure.IK_COLLISION, reason="right: in collision", q=q, max_error_m=0.012,
+                           iterations=3, failed_side="right", failed_fresh=True)
+        fresh.ik.run = lambda cand, session: failed
+        assert not fresh.try_candidate(res.grasp)
+        assert fresh.result.notes["ik"] == "right: in collision" and not fresh.result.ik["success"]
+        assert tuple(int(i) for i in res.grasp.cloud_indices[:3]) in fresh.exclusion._failed["right"]
+        fresh.ik.run = lambda cand, session: first.ik  # a later candidate is solved: no stale reason
+        fresh.plan = None
+        assert fresh.try_candidate(res.grasp)
+        assert "ik" not in fresh.result.notes and fresh.result.ik["success"]

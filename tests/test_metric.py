@@ -41,7 +41,7 @@ from toolkit.contacts.metric import (
     weak_directions,
 )
 from toolkit.contacts.types import Quality
-from toolkit.pipeline import run_query
+from toolkit.query import run_query
 
 SEMI_AXES = np.array([0.15, 0.095, 0.095])
 CENTRE = np.array([0.1, 0.55, 0.3])

@@ -12,10 +12,9 @@ import pytest
 import trimesh
 
 from toolkit.planning.path import densify
-from toolkit.registry import PLANNER
-from toolkit.robot.kinematics import load_kinematics
+from toolkit.strategies import PLANNER
+from toolkit.robot.kinematics import RobotJoints, load_kinematics
 from toolkit.robot.motion import GraspMotion
-from toolkit.robot.ik import IKWorld
 from toolkit.robot.urdf import load_robot_model
 from toolkit.robot.world import World
 
@@ -66,7 +65,7 @@ def test_grasp_plan_stage_end_to_end(tmp_path):
     with World(model) as w:
         w.load_object(obj.mesh)
         kin = load_kinematics()
-        gm = GraspMotion(w, model, kin, IKWorld.create(w, model, kin), PLANNER.build("rrt_connect"))
+        gm = GraspMotion(w, RobotJoints.create(model, kin), PLANNER.build("rrt_connect"))
         dense = densify(wp, gm.displacement, 0.01)
         steps = [gm.displacement(a, b) for a, b in zip(dense[:-1], dense[1:])]
         assert max(steps) <= 0.01 + 1e-9
@@ -83,8 +82,7 @@ def test_obstacle_is_gone_around_or_reported(model):
 
     kin = load_kinematics()
     with World(model) as w:
-        ik = IKWorld.create(w, model, kin)
-        gm = GraspMotion(w, model, kin, ik, PLANNER.build({"name": "rrt_connect", "time_limit_s": 5.0}))
+        gm = GraspMotion(w, RobotJoints.create(model, kin), PLANNER.build({"name": "rrt_connect", "time_limit_s": 5.0}))
         arm = gm.arm_idx
         home = model.home.copy()
         goal = home.copy()

@@ -13,7 +13,7 @@ import pytest
 from toolkit.errors import ConfigError, InputError
 from toolkit.planning import PlanProblem, PlanResult, densify, interpolate, path_length, recheck
 from toolkit.planning.path import bisection_order, lerp, segment_is_valid
-from toolkit.registry import PLANNER
+from toolkit.strategies import PLANNER
 
 N = 6
 LO, HI = -np.pi * np.ones(N), np.pi * np.ones(N)

@@ -217,14 +217,14 @@ def test_temp_file_removed_and_client_disconnected_on_error(sphere, monkeypatch,
         clients.append(cid)
         return cid
 
-    monkeypatch.setattr(scan_mod.p, "connect", connect)
+    monkeypatch.setattr(p, "connect", connect)  # the module the scan imports when it renders
     synthetic_scan(sphere, EYE, CENTRE, np.random.default_rng(0))
     assert os.listdir(tmp_path) == []
 
     def broken(*args, **kwargs):
         raise RuntimeError("renderer failed")
 
-    monkeypatch.setattr(scan_mod.p, "getCameraImage", broken)
+    monkeypatch.setattr(p, "getCameraImage", broken)
     with pytest.raises(RuntimeError, match="renderer failed"):
         synthetic_scan(sphere, EYE, CENTRE, np.random.default_rng(0))
     assert os.listdir(tmp_path) == []
@@ -243,7 +243,8 @@ def test_a_contacts_only_search_goes_on_to_the_later_passes():
     """Without robot stages, when the sampler's first pass finds no grasp in force closure the
     search tries its later passes (cross_slice: the pinch, then the relaxed end-cap test), as it
     does with robot stages: the mask's seed-5 scan has no triplet in the first pass alone."""
-    from toolkit.pipeline import resolve_pipeline, run_query
+    from toolkit.pipeline import resolve_pipeline
+    from toolkit.query import run_query
 
     first_only = resolve_pipeline({"cloud": {"name": "scan"}, "sampler": {"pinch_pass": False, "relaxed_min_axial_normal": None}})
     assert run_query("ironmanmask", pipeline=first_only, seed=5, stages="contacts").grasp is None

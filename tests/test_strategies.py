@@ -26,15 +26,17 @@ from toolkit.cloud import Cloud
 from toolkit.contacts.metric import hull_epsilon, primitive_wrenches
 from toolkit.contacts.types import Approach, Quality, SearchContext, Slice, SliceSet, Triplets
 from toolkit.errors import CloudError, ConfigError, InputError, ToolkitError
-from toolkit.pipeline import resolve_pipeline, run_query
-from toolkit.registry import APPROACH, METRIC, PAIRING, SAMPLER, SLICER, Registry, StrategyConfig
+from toolkit.pipeline import resolve_pipeline
+from toolkit.query import run_query
+from toolkit.registry import Registry, Strategy, StrategyConfig
+from toolkit.strategies import APPROACH, FAMILIES as FAMILIES_ALL, METRIC, PAIRING, SAMPLER, SLICER
 from toolkit.robot.description import FINGERS, SIDES, default_description
 
 SEMI = np.array([0.15, 0.095, 0.095])
 DESC = default_description()
 CTX = SearchContext.from_description(DESC)
 CENTRE = np.asarray(DESC.object_position, float)
-FAMILIES = {"approach": APPROACH, "slicer": SLICER, "sampler": SAMPLER, "pairing": PAIRING, "metric": METRIC}
+FAMILIES = dict(FAMILIES_ALL)  # every family: the contact search's, ik, planner and controller
 
 # rotations of the whole scene (cloud, v, robot point) that each approach rule is equivariant
 # under, with the tolerance measured for it ("any": every rotation; "z": about the vertical,
@@ -558,13 +560,11 @@ def test_duplicate_registration_raises():
     reg = Registry("test_family")
 
     @reg.register("a")
-    class A:
+    class A(Strategy):
         class Config(StrategyConfig):
             name: str = "a"
 
-        def __init__(self, config):
-            self.config = config
-
+    assert repr(A(A.Config())) == "A(Config(name='a'))"
     with pytest.raises(ValueError, match="twice"):
         reg.register("a")(A)
     # a built-in name cannot be taken over either, and the original stays
@@ -578,7 +578,38 @@ def test_duplicate_registration_raises():
 
     with pytest.raises(TypeError):
         reg.register("b")(NoConfig)
+
+    class NotAStrategy:  # a Config, but not the one base class
+        Config = A.Config
+
+    with pytest.raises(TypeError, match="Strategy"):
+        reg.register("c")(NotAStrategy)
     assert reg.names() == ["a"]
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES_ALL))
+def test_a_class_without_the_familys_methods_cannot_register(family):
+    """Each family's protocol: a Strategy that lacks its methods is refused, naming them."""
+    reg = FAMILIES_ALL[family]
+
+    class Empty(Strategy):
+        class Config(StrategyConfig):
+            name: str = "empty"
+
+    with pytest.raises(TypeError, match="lacks"):
+        reg.register("empty_for_test")(Empty)
+    assert "empty_for_test" not in reg.names()
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES_ALL))
+def test_every_registered_strategy_has_the_one_base_and_its_familys_protocol(family):
+    reg = FAMILIES_ALL[family]
+    assert reg.names(), f"no {family} strategy registered"
+    for name in reg.names():
+        cls = reg.get(name)
+        assert issubclass(cls, Strategy) and issubclass(cls, reg.protocol), name
+        s = reg.build(name)
+        assert s.strategy_name == name and s.family == family and repr(s).startswith(type(s).__name__ + "(")
 
 
 def test_pipeline_config_errors_name_the_block():

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from PIL import Image
 
-from toolkit.pipeline import run_query
+from toolkit.query import run_query
 from toolkit.viz import plot_contacts
 
 MIN_BYTES = 20_000

@@ -13,7 +13,15 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name):  # lazy: `import toolkit` stays cheap for the CLI
-    if name in ("run_query", "resolve_pipeline", "Pipeline"):
+    if name == "run_query":
+        from .query import run_query
+
+        return run_query
+    if name == "Session":
+        from .stages import Session
+
+        return Session
+    if name in ("resolve_pipeline", "Pipeline"):
         from . import pipeline
 
         return getattr(pipeline, name)
@@ -24,4 +32,4 @@ def __getattr__(name):  # lazy: `import toolkit` stays cheap for the CLI
     raise AttributeError(name)
 
 
-__all__ = ["ConfigError", "InputError", "ToolkitError", "run_query", "resolve_pipeline", "Pipeline", "load_object"]
+__all__ = ["ConfigError", "InputError", "ToolkitError", "run_query", "resolve_pipeline", "Pipeline", "Session", "load_object"]

@@ -17,8 +17,9 @@ import numpy as np
 from .cloud import Cloud, estimate_normals
 from .contacts.types import SearchContext
 from .errors import ConfigError
-from .registry import APPROACH, SLICER
 from .robot.description import default_description
+from .strategies import APPROACH, IK, SLICER
+from .tolerances import FK_CHECK_TOL_M
 
 
 def _ellipsoid_cloud(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +82,8 @@ def bench_search(objects: str, seeds: int, samplers: list[str], cloud: str = "su
     """Force-closure rate (paper settings: mu 0.4, threshold 0.03) and stage times per object."""
     from .catalog import catalog_names
     from .objects import load_object
-    from .pipeline import resolve_pipeline, run_query
+    from .pipeline import resolve_pipeline
+    from .query import run_query
 
     names = catalog_names() if objects == "all" else [s.strip() for s in objects.split(",") if s.strip()]
     rows = []
@@ -188,7 +190,6 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
     ``system_checked_ms`` with the checks).
     With ``catalog``, also the force-closure grasps found on the catalog objects (a solution
     is not known to exist there)."""
-    from .registry import IK
     from .robot.ik import IKWorld, SideProblem
     from .robot.kinematics import load_kinematics
     from .robot.targets import random_side_target
@@ -214,7 +215,7 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
             sets["reachable"].append(random_side_target(kin, side, home, rng, centre + off, valid=free)[0])
         if catalog:
             from .catalog import catalog_names
-            from .pipeline import run_query
+            from .query import run_query
 
             sets["catalog_fc"] = []
             for name in catalog_names():
@@ -247,10 +248,10 @@ def bench_ik(solvers: list[str], n_targets: int = 50, seed: int = 0, catalog: bo
                         q = stages.to_model(pb.full(x))
                         pts = world.contact_points(q)
                         err = max(np.linalg.norm(pts[(tg.side, f)] - tg.points[i]) for i, f in enumerate(("thumb", "index", "middle")))
-                        hit = err <= 0.005 and world.in_collision(q)
+                        hit = err <= FK_CHECK_TOL_M and world.in_collision(q)
                         t_check += time.perf_counter() - t1
                         collided += hit
-                        if err <= 0.005 and not hit:
+                        if err <= FK_CHECK_TOL_M and not hit:
                             good[-1] = True
                             errs.append(err)
                             break
@@ -292,17 +293,19 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
     default.  ``per_query``: one row per query instead (:func:`_query_row`)."""
     from .catalog import catalog_names
     from .objects import load_object
-    from .pipeline import resolve_pipeline, run_query
+    from .pipeline import resolve_pipeline
     from .planning.path import path_length
-    from .robot.execution import ExecutionConfig
+    from .query import run_query
+    from .stages import Session
 
     names = catalog_names() if objects == "all" else [s.strip() for s in objects.split(",") if s.strip()]
     pipe = resolve_pipeline({"planner": {"name": planner}} if planner else {})
     stage = "execute" if execute else "plan"
     runs: dict[str, list] = {}
-    for name in names:
-        obj = load_object(name)
-        runs[name] = [run_query(obj, pipe, seed=s, stages=stage) for s in range(seeds)]
+    with Session() as session:
+        for name in names:
+            obj = load_object(name)
+            runs[name] = [run_query(obj, pipe, seed=s, stages=stage, session=session) for s in range(seeds)]
 
     def row(label: str, res: list) -> dict:
         solved = [r for r in res if r.ik and r.ik["success"]]
@@ -322,7 +325,7 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
         if execute:
             # holdable: the rated finger torque can carry the weight at the executed grasp at all
             # (holding_torque); a grasp that is not drops whatever the controller does
-            rated = ExecutionConfig(**pipe.execution).finger_torque_nm
+            rated = pipe.build("controller").finger_torque_limit_nm()
             held = [r for r in planned if r.holding_torque_nm is not None and r.holding_torque_nm <= rated]
             out["holdable"] = len(held)
             out["lifted"] = sum(bool(r.execution and r.execution["lifted"]) for r in planned)
@@ -404,11 +407,11 @@ def bench_runner(
 
     import yaml
 
-    from .experiment import _read_yaml, build_experiment
+    from .experiment import read_yaml, build_experiment
     from .runner import EXECUTORS, KEY_COLUMNS, TIMING_COLUMNS
 
     path = Path(experiment)
-    raw = _read_yaml(path)
+    raw = read_yaml(path)
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(raw).__name__}")
     for name in executors:

@@ -33,6 +33,10 @@ PYBULLET_PREFIX = "pybullet_data://"
 
 _REQUIRED_KEYS = ("mesh", "source", "description", "scale", "rotation_rpy", "mass_kg", "friction")
 MAX_FRICTION = 1.5
+#: what an object given by file weighs and how slippery it is, unless the user says (--mass,
+#: --friction, objects: [{path, mass, friction}])
+DEFAULT_MASS_KG = 1.0
+DEFAULT_FRICTION = 0.4  # the paper's mu
 
 
 @dataclass(frozen=True)

@@ -86,9 +86,15 @@ def grasp(
     metric: Optional[str] = typer.Option(None, "--metric", help="force-closure metric name"),
     ik: Optional[str] = typer.Option(None, "--ik", help="IK solver name"),
     planner: Optional[str] = typer.Option(None, "--planner", help="motion planner name"),
+    controller: Optional[str] = typer.Option(None, "--controller", help="execution controller name"),
     stages: str = typer.Option("execute", "--stages", help="run up to and including: contacts|ik|plan|execute"),
     points: Optional[int] = typer.Option(None, "--points", help="surface samples for meshes"),
     scale: Optional[float] = typer.Option(None, "--scale", help="multiply file coordinates (0.001 for mm)"),
+    mass: Optional[float] = typer.Option(None, "--mass", help="the object's mass in kg (physics; default: the catalog's, or 1 kg)"),
+    friction: Optional[float] = typer.Option(
+        None, "--friction", help="the object's Coulomb friction (physics, and the force-closure test unless metric.mu is set; "
+        "default: the catalog's, or 0.4)",
+    ),
     cloud: Optional[str] = typer.Option(None, "--cloud", help="surface (mesh sampling) or scan (synthetic depth camera)"),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON (schema toolkit.grasp/1)"),
     out: Optional[Path] = typer.Option(None, "--out", help="directory for pictures of the result"),
@@ -99,7 +105,10 @@ def grasp(
     code = 0
     with stdout_to_stderr(as_json):
         try:
-            from .pipeline import override, resolve_pipeline, run_query, stages_upto
+            from .objects import load_object
+            from .pipeline import override, resolve_pipeline, stages_upto
+            from .query import run_query
+            from .robot.description import default_description
 
             raw = {}
             if config is not None:
@@ -121,14 +130,16 @@ def grasp(
             pipe = resolve_pipeline(raw, where=f"{config}:pipeline" if config else "pipeline")
             for fam, name in (
                 ("approach", approach), ("slicer", slicer), ("sampler", sampler),
-                ("metric", metric), ("ik", ik), ("planner", planner),
+                ("metric", metric), ("ik", ik), ("planner", planner), ("controller", controller),
             ):
                 if name is not None:
                     pipe = override(pipe, fam, name)
             st = stages_upto(stages)
-            result = run_query(object, pipe, seed=seed, stages=st, scale=scale, record=out is not None)
+            obj = load_object(object, scale=scale, position=default_description().object_position, mass_kg=mass,
+                              friction=friction)
+            result = run_query(obj, pipe, seed=seed, stages=st, record=out is not None)
             if out is not None:
-                _write_pictures(result, object, scale, seed, out)
+                _write_pictures(result, obj, seed, out)
         except InputError as e:
             _fail(str(e))
         except ToolkitError as e:  # a valid query the toolkit could not serve
@@ -142,24 +153,16 @@ def grasp(
     raise typer.Exit(code)
 
 
-def _write_pictures(result, obj_ref: str, scale, seed: int, out: Path) -> None:
+def _write_pictures(result, obj, seed: int, out: Path) -> None:
     """--out: the contacts (Fig. 6), the robot at the grasp (Fig. 7) and the execution (GIF)."""
-    from .viz import plot_contacts
+    from .viz import plot_contacts, render_grasp, write_gif
 
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{result.object_name}_seed{seed}"
     written = [plot_contacts(result, out / f"{stem}_contacts.png")]
-    if result.ik is not None:
-        from .objects import load_object
-        from .robot.description import default_description
-        from .robot.picture import render_grasp
-
-        obj = load_object(obj_ref, scale=scale, position=default_description().object_position)
-        if obj.mesh is not None:
-            written.append(render_grasp(obj.mesh, np.asarray(result.ik["q"]), out / f"{stem}_robot.png"))
+    if result.ik is not None and obj.mesh is not None:
+        written.append(render_grasp(obj.mesh, np.asarray(result.ik["q"]), out / f"{stem}_robot.png"))
     if result.frames:
-        from .robot.execution import write_gif
-
         written.append(write_gif(result.frames, out / f"{stem}_execution.gif"))
     for f in written:
         typer.echo(f"wrote {f}", err=True)
@@ -193,7 +196,7 @@ def _print_summary(doc: dict, notes: dict | None = None) -> None:
             con.print(f"{stage}: {notes[stage]}")
     ex = doc.get("execution")
     if ex:
-        con.print(f"lifted: {ex['lifted']} (rise {ex['lift_height_m'] * 100:.1f} cm, object moved "
+        con.print(f"lifted: {ex['lifted']} ({ex['controller']}, {doc['object']['mass_kg']:g} kg, mu {doc['object']['friction']:g}; rise {ex['lift_height_m'] * 100:.1f} cm, object moved "
                   f"{ex['object_displacement_m'] * 1e3:.1f} mm in the hands, held {ex['held_s']:.1f} s)")
     tm = doc["timings_ms"]
     con.print("times (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if v))
@@ -229,7 +232,7 @@ def strategies() -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from .registry import FAMILIES
+    from .strategies import FAMILIES
 
     con = Console(width=200)
     for fam, reg in FAMILIES.items():
@@ -323,7 +326,7 @@ def bench_ik(
 ) -> None:
     """IK micro-benchmark: every solver on the same reachable targets (per hand)."""
     from .bench import bench_ik as run
-    from .registry import IK
+    from .strategies import IK
 
     names = [s.strip() for s in solvers.split(",") if s.strip()]
     for n in names:

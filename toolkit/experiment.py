@@ -18,9 +18,12 @@ An experiment file (shared/INTERFACE.md, "Experiment files") is YAML::
 Resolution rules (all documented here, relied on by :mod:`toolkit.runner`):
 
 * ``objects``: a catalog name (``toolkit objects``) or a mesh / point-cloud path, relative to the
-  experiment file's folder; ``{path: ..., scale: ...}`` adds a scale. A path that exists wins over
-  a catalog name. Each object is labelled by its catalog name or file stem (``@scale`` appended
-  when a scale is given); labels must be unique.
+  experiment file's folder; ``{path: ..., scale: ..., mass: ..., friction: ...}`` adds a scale and
+  the object's true mass (kg) and Coulomb friction, which physics uses (default: the catalog's, or
+  1 kg and 0.4 for a file). A path that exists wins over a catalog name. Each object is labelled
+  by its catalog name or file stem (``@scale`` appended when a scale is given, then ``[m=2,mu=0.3]``
+  when a mass or friction is); labels must be unique. The same object with another mass or
+  friction keeps its trial seeds (an ablation over the true friction sees the same contacts).
 * ``variants``: a block that names a different strategy replaces the pipeline's block; a block
   with the same name, or without ``name``, updates its parameters (``cloud`` and ``search`` are
   always updated). A bare string is a strategy name (``ik: dls``).
@@ -39,7 +42,8 @@ Resolution rules (all documented here, relied on by :mod:`toolkit.runner`):
 * ``output``: default ``results/<name>``; a relative ``output`` is relative to the current
   working directory (as every path on the command line), not to the experiment file.
 * Trial seeds: trial ``t`` of an object gets ``SeedSequence(seed, spawn_key=(crc32(label), t))``,
-  the same in every variant, and unchanged when objects are added, removed or reordered.
+  the same in every variant, and unchanged when objects are added, removed or reordered (the
+  label without its mass and friction).
 
 Every error is one :class:`~toolkit.errors.ConfigError` line naming the file and the key path,
 e.g. ``ablation.yaml:variants[2].ik.name: unknown ik strategy 'nope'; known: analytic, dls, ...``.
@@ -54,7 +58,7 @@ import os
 import re
 import zlib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -62,7 +66,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .errors import ConfigError, InputError
-from .pipeline import PIPELINE_KEYS, STAGES, STRATEGY_FAMILIES, Pipeline, resolve_pipeline
+from .catalog import MAX_FRICTION
+from .pipeline import PIPELINE_KEYS, ROBOT_FAMILIES, STAGES, STRATEGY_FAMILIES, Pipeline, resolve_pipeline
 
 #: stages an experiment can run up to
 AVAILABLE_STAGES = STAGES
@@ -70,7 +75,7 @@ DEFAULT_STAGES = "ik"
 DEFAULT_VARIANT = "default"
 #: blocks whose variant overrides always update parameters (never replace the block)
 _MERGED_BLOCKS = ("cloud", "search")
-_ROBOT_FAMILIES = {"ik": "ik", "plan": "planner"}  # stage -> strategy family it needs
+_ROBOT_FAMILIES = {"ik": "ik", "plan": "planner", "execute": "controller"}  # stage -> strategy family it needs
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.=+\-,]*$")
 #: executor.address: local, auto, HOST:PORT ([IPv6]:PORT) or ray://HOST[:PORT] (Ray Client)
 _RAY_ADDRESS_RE = re.compile(r"^(local|auto|([^\s:/\[\]]+|\[[0-9A-Fa-f:.]+\]):\d+|ray://([^\s:/\[\]]+|\[[0-9A-Fa-f:.]+\])(:\d+)?)$")
@@ -112,6 +117,8 @@ class ObjectSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
     path: str = Field(min_length=1)
     scale: float | None = Field(None, gt=0, allow_inf_nan=False)
+    mass: float | None = Field(None, gt=0, allow_inf_nan=False, description="kg")
+    friction: float | None = Field(None, gt=0, le=MAX_FRICTION, allow_inf_nan=False, description="Coulomb coefficient")
 
 
 class ExperimentFile(BaseModel):
@@ -145,6 +152,9 @@ class ObjectRef:
     scale: float | None
     base_dir: str  # the experiment file's folder (relative paths)
     kind: Literal["catalog", "file"]
+    mass_kg: float | None = None  # the object's true mass and friction (None: the catalog's or the default)
+    friction: float | None = None
+    seed_label: str | None = None  # the label the trial seeds come from (default: label)
 
     def load(self):
         """The :class:`~toolkit.objects.LoadedObject` (placed at the workspace point), loaded once
@@ -155,7 +165,8 @@ class ObjectRef:
         if obj is None:
             from .objects import load_object
 
-            obj = load_object(self.ref, scale=self.scale, base_dir=Path(self.base_dir))
+            obj = load_object(self.ref, scale=self.scale, base_dir=Path(self.base_dir), mass_kg=self.mass_kg,
+                              friction=self.friction)
         _LOADED[self] = obj  # most recently used last
         while len(_LOADED) > MAX_LOADED_OBJECTS:
             del _LOADED[next(iter(_LOADED))]
@@ -167,6 +178,10 @@ class ObjectRef:
             d["path"] = str(Path(self.base_dir) / self.ref) if not Path(self.ref).is_absolute() else self.ref
         if self.scale is not None:
             d["scale"] = self.scale
+        if self.mass_kg is not None:
+            d["mass"] = self.mass_kg
+        if self.friction is not None:
+            d["friction"] = self.friction
         return d
 
 
@@ -204,7 +219,7 @@ class Experiment:
 
     def trial_seed(self, obj: ObjectRef | str, trial: int) -> int:
         """The seed of trial ``trial`` of an object: the same in every variant (uint32)."""
-        label = obj.label if isinstance(obj, ObjectRef) else obj
+        label = (obj.seed_label or obj.label) if isinstance(obj, ObjectRef) else obj
         ss = np.random.SeedSequence(self.seed, spawn_key=(zlib.crc32(label.encode()), int(trial)))
         return int(ss.generate_state(1, dtype=np.uint32)[0])
 
@@ -242,7 +257,7 @@ def load_experiment(path: str | os.PathLike, check_objects: bool = True, cwd: st
     reads); ``cwd`` is the folder a relative ``output`` is taken from (default: the current one)."""
     path = Path(path)
     where = str(path)
-    raw = _read_yaml(path)
+    raw = read_yaml(path)
     return build_experiment(raw, path, check_objects=check_objects, cwd=cwd, where=where)
 
 
@@ -306,7 +321,7 @@ def _unique_key_loader():
     return Loader
 
 
-def _read_yaml(path: Path) -> Any:
+def read_yaml(path: Path) -> Any:
     import yaml
 
     if not path.exists():
@@ -346,7 +361,7 @@ def _objects(items: list[Any], base_dir: Path, where: str, check: bool, stages: 
             except ValidationError as e:
                 raise ConfigError(_format(key, e, ObjectSpec, sep=".")) from None
         else:
-            raise ConfigError(f"{key}: expected a catalog name, a path or {{path: ..., scale: ...}}, got {item!r}")
+            raise ConfigError(f"{key}: expected a catalog name, a path or {{path: ..., scale: ..., mass: ..., friction: ...}}, got {item!r}")
         p = Path(spec.path)
         full = p if p.is_absolute() else base_dir / p
         if full.exists():
@@ -359,13 +374,18 @@ def _objects(items: list[Any], base_dir: Path, where: str, check: bool, stages: 
             )
         if spec.scale is not None:
             label = f"{label}@{spec.scale:g}"
-        refs.append(ObjectRef(label, spec.path, spec.scale, str(base_dir), kind))
+        refs.append(ObjectRef(label, spec.path, spec.scale, str(base_dir), kind, spec.mass, spec.friction))
     # unique labels: fall back on the path as written, then refuse true duplicates
     labels = [r.label for r in refs]
     for i, r in enumerate(refs):
         if labels.count(r.label) > 1 and r.kind == "file":
             lab = r.ref + (f"@{r.scale:g}" if r.scale is not None else "")
-            refs[i] = ObjectRef(lab, r.ref, r.scale, r.base_dir, r.kind)
+            refs[i] = replace(r, label=lab)
+    for i, r in enumerate(refs):  # the physical properties, after the label the seeds come from
+        props = [f"m={r.mass_kg:g}"] if r.mass_kg is not None else []
+        props += [f"mu={r.friction:g}"] if r.friction is not None else []
+        if props:
+            refs[i] = replace(r, label=f"{r.label}[{','.join(props)}]", seed_label=r.label)
     seen: dict[str, int] = {}
     for i, r in enumerate(refs):
         if r.label in seen:
@@ -433,7 +453,7 @@ def _variants(f: ExperimentFile, where: str, stages: tuple[str, ...]) -> tuple[V
 
 def _check_pipeline(raw: Mapping[str, Any], where: str, robot: tuple[str, ...]) -> Pipeline:
     """resolve_pipeline, plus the robot families the stages need; unknown names name ``.name``."""
-    from .registry import FAMILIES
+    from .strategies import FAMILIES
 
     if not isinstance(raw, Mapping):
         raise ConfigError(f"{where}: expected a mapping, got {type(raw).__name__}")
@@ -448,8 +468,8 @@ def _check_pipeline(raw: Mapping[str, Any], where: str, robot: tuple[str, ...]) 
         if name not in known:
             raise ConfigError(f"{where}.{fam}.name: unknown {fam} strategy {name!r}; known: {', '.join(known)}")
     p = resolve_pipeline(dict(raw), where=where, validate_robot=False)
-    for fam in ("ik", "planner"):  # the robot families, as validate_robot=True would, but a family
-        if fam in robot or FAMILIES[fam].names():  # no stage needs may still have nothing registered
+    for fam in ROBOT_FAMILIES:  # as validate_robot=True would, but a family no stage needs may
+        if fam in robot or FAMILIES[fam].names():  # still have nothing registered
             p.config(fam)
     return p
 

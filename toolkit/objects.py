@@ -15,6 +15,7 @@ import numpy as np
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
+from .catalog import DEFAULT_FRICTION, DEFAULT_MASS_KG, MAX_FRICTION
 from .cloud import check_points, estimate_normals
 from .errors import CloudError, InputError
 from .registry import StrategyConfig
@@ -25,6 +26,10 @@ CLOUD_SUFFIXES = {".ply", ".pcd", ".xyz", ".npy", ".pts", ".txt"}
 
 @dataclass(frozen=True)
 class LoadedObject:
+    """An object placed in the world, with the physical properties physics gives it: its mass
+    and the Coulomb friction of its surface (the planner's force-closure test assumes the
+    same friction unless ``metric.mu`` says otherwise)."""
+
     name: str
     source: str  # catalog name or the path given
     scale: float
@@ -32,8 +37,8 @@ class LoadedObject:
     mesh: object | None  # trimesh.Trimesh in world coordinates, or None for a cloud file
     points: np.ndarray | None  # (n,3) world, for a cloud file
     normals: np.ndarray | None  # (n,3) world, when the file carries them
-    mass_kg: float = 1.0
-    friction: float = 0.4
+    mass_kg: float = DEFAULT_MASS_KG
+    friction: float = DEFAULT_FRICTION
 
     @property
     def position(self) -> np.ndarray:
@@ -116,11 +121,14 @@ def load_object(
     scale: float | None = None,
     position: np.ndarray | None = None,
     base_dir: Path | None = None,
+    mass_kg: float | None = None,
+    friction: float | None = None,
 ) -> LoadedObject:
     """Resolve a catalog name or a file path and place the object in the world.
 
     The object's bounding-box centre goes to ``position`` (default: the robot
-    description's workspace point); orientation as in the file (or the catalog's)."""
+    description's workspace point); orientation as in the file (or the catalog's).
+    ``mass_kg`` and ``friction`` replace the catalog's values (files: 1 kg and 0.4)."""
     from .catalog import catalog_names, get_entry
     from .robot.description import default_description
 
@@ -128,8 +136,11 @@ def load_object(
         position = default_description().object_position
     if scale is not None and not (np.isfinite(scale) and scale > 0):
         raise InputError(f"--scale: expected a positive number, got {scale}")
+    if mass_kg is not None and not (np.isfinite(mass_kg) and mass_kg > 0):
+        raise InputError(f"--mass: expected a positive number of kilograms, got {mass_kg}")
+    if friction is not None and not (np.isfinite(friction) and 0 < friction <= MAX_FRICTION):
+        raise InputError(f"--friction: expected a Coulomb coefficient in (0, {MAX_FRICTION}], got {friction}")
     rot = np.eye(3)
-    mass, friction = 1.0, 0.4
     path = Path(ref)
     if base_dir is not None and not path.is_absolute():
         path = Path(base_dir) / path
@@ -146,7 +157,8 @@ def load_object(
         pose = to_obj.copy()
         pose[:3, :3] /= s
         pose[:3, 3] += np.asarray(position, float)
-        return LoadedObject(e.name, ref, s, pose, mesh, None, None, float(e.mass_kg), float(e.friction))
+        return LoadedObject(e.name, ref, s, pose, mesh, None, None,
+                            float(e.mass_kg if mass_kg is None else mass_kg), float(e.friction if friction is None else friction))
     if not path.exists():
         raise InputError(f"{ref}: no such file, and not a catalog object (known: {', '.join(catalog_names())})")
     if path.is_dir():
@@ -182,7 +194,9 @@ def load_object(
         if normals is not None:
             normals = normals @ rot.T
     pose[:3, :3] = rot  # the reported pose is rigid; scale is reported apart
-    return LoadedObject(name, ref, float(s), pose, mesh, points, normals, float(mass), float(friction))
+    return LoadedObject(name, ref, float(s), pose, mesh, points, normals,
+                        DEFAULT_MASS_KG if mass_kg is None else float(mass_kg),
+                        DEFAULT_FRICTION if friction is None else float(friction))
 
 
 def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, timings: dict | None = None):

@@ -1,18 +1,20 @@
-"""Strategy registries: one per family, strategies chosen by short name.
+"""The strategy mechanism: a registry per family, strategies chosen by short name.
 
-A strategy is a class with a nested pydantic ``Config`` (frozen, ``extra="forbid"``)
-whose first field is ``name``.  It is registered with a decorator::
+A strategy is a :class:`Strategy` subclass with a nested pydantic ``Config`` (frozen,
+``extra="forbid"``) whose first field is ``name``, registered with its family's decorator::
 
     @APPROACH.register("closest_to_v")
-    class ClosestToV:
+    class ClosestToV(Strategy):
         class Config(StrategyConfig):
             name: Literal["closest_to_v"] = "closest_to_v"
-        def __init__(self, config: Config): self.config = config
+        def compute(self, cloud, ctx): ...
 
-``REGISTRY.build({"name": "closest_to_v", ...})`` validates the parameters and
-builds the strategy; a typo names the family, the key and what is allowed.
-Strategies from other packages register through the ``toolkit.strategies``
-entry-point group (each entry point is a module imported for its decorators).
+``REGISTRY.build({"name": "closest_to_v", ...})`` validates the parameters and builds the
+strategy; a typo names the family, the key and what is allowed.  Each family's registry and
+protocol live with its code (:mod:`toolkit.contacts.families`, :mod:`toolkit.planning.family`,
+:mod:`toolkit.robot.families`); :mod:`toolkit.strategies` imports every built-in strategy (and
+the ``toolkit.strategies`` entry points of other packages), so that is where the filled
+registries are read from.
 """
 
 from __future__ import annotations
@@ -35,6 +37,20 @@ class StrategyConfig(BaseModel):
     name: str
 
 
+class Strategy:
+    """Base of every registered strategy: it keeps its validated ``config`` and computes
+    nothing when built (cheap to build, compare and print)."""
+
+    strategy_name: str = ""  # set by Registry.register
+    family: str = ""
+
+    def __init__(self, config: StrategyConfig):
+        self.config = config
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config!r})"
+
+
 def format_validation_error(prefix: str, err: pydantic.ValidationError) -> str:
     """One line naming each offending key, e.g. ``sampler.nmax: Input should be ...``."""
     parts = []
@@ -49,11 +65,15 @@ def format_validation_error(prefix: str, err: pydantic.ValidationError) -> str:
 
 
 class Registry:
-    """Named strategies of one family (``approach``, ``slicer``, ``ik`` ...)."""
+    """Named strategies of one family (``approach``, ``slicer``, ``ik`` ...).
 
-    def __init__(self, family: str, doc: str = ""):
+    ``protocol``: the family's :class:`typing.Protocol` (runtime-checkable); a class that
+    does not have its methods cannot be registered."""
+
+    def __init__(self, family: str, doc: str = "", protocol: type | None = None):
         self.family = family
         self.doc = doc
+        self.protocol = protocol
         self._classes: dict[str, type] = {}
 
     def register(self, name: str) -> Callable[[type[T]], type[T]]:
@@ -63,6 +83,11 @@ class Registry:
             config = getattr(cls, "Config", None)
             if config is None or not issubclass(config, StrategyConfig):
                 raise TypeError(f"{cls.__name__} needs a nested Config(StrategyConfig)")
+            if not issubclass(cls, Strategy):
+                raise TypeError(f"{cls.__name__} must subclass toolkit.registry.Strategy")
+            if self.protocol is not None and not issubclass(cls, self.protocol):
+                missing = [m for m in _protocol_methods(self.protocol) if not callable(getattr(cls, m, None))]
+                raise TypeError(f"{cls.__name__} is not a {self.family} strategy: it lacks {', '.join(missing)}")
             cls.strategy_name = name  # type: ignore[attr-defined]
             cls.family = self.family  # type: ignore[attr-defined]
             self._classes[name] = cls
@@ -71,11 +96,9 @@ class Registry:
         return deco
 
     def names(self) -> list[str]:
-        _load_plugins()
         return sorted(self._classes)
 
     def get(self, name: str, where: str | None = None) -> type:
-        _load_plugins()
         try:
             return self._classes[name]
         except KeyError:
@@ -120,35 +143,5 @@ class Registry:
             yield name, (doc[0] if doc else ""), params
 
 
-APPROACH = Registry("approach", "approach axis a and the order in which axes are tried")
-SLICER = Registry("slicer", "two sets of slices, one per hand")
-SAMPLER = Registry("sampler", "thumb-index-middle triplets per slice")
-PAIRING = Registry("pairing", "order in which right/left slice levels are paired")
-METRIC = Registry("metric", "force-closure test and grasp quality")
-IK = Registry("ik", "whole-system inverse kinematics")
-PLANNER = Registry("planner", "motion planning from home to the grasp")
-
-FAMILIES: dict[str, Registry] = {
-    r.family: r for r in (APPROACH, SLICER, SAMPLER, PAIRING, METRIC, IK, PLANNER)
-}
-
-_plugins_loaded = False
-
-
-def _load_plugins() -> None:
-    """Import the built-in strategies and any ``toolkit.strategies`` entry points."""
-    global _plugins_loaded
-    if _plugins_loaded:
-        return
-    _plugins_loaded = True
-    from . import strategies  # noqa: F401  (registers the built-in strategies)
-
-    from importlib.metadata import entry_points
-
-    for ep in entry_points(group="toolkit.strategies"):
-        try:
-            ep.load()
-        except Exception as exc:  # a broken plugin must not take the toolkit down
-            import warnings
-
-            warnings.warn(f"toolkit plugin {ep.name!r} failed to load: {exc}", stacklevel=2)
+def _protocol_methods(protocol: type) -> list[str]:
+    return sorted(n for n, v in vars(protocol).items() if callable(v) and not n.startswith("_"))

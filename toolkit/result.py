@@ -56,6 +56,9 @@ class GraspResult:
     pose: np.ndarray
     seed: int
     stages: tuple[str, ...]
+    mass_kg: float = 1.0
+    friction: float = 0.4
+    model: str = "mesh"  # the collision and physics model: "mesh", or "none" for a cloud without one
     n_points: int = 0
     success: bool = False
     failed_stage: str | None = None
@@ -70,7 +73,7 @@ class GraspResult:
     frames: list = field(default_factory=list, repr=False)  # RGB frames of the execution (record=True)
     notes: dict[str, str] = field(default_factory=dict)  # per stage, why it ended as it did (not in the JSON)
     #: the least finger-joint torque (N m) with which the executed grasp carries the object's
-    #: weight (toolkit.robot.execution.holding_torque; not in the JSON), None when not executed
+    #: weight (toolkit.robot.grip.holding_torque; not in the JSON), None when not executed
     holding_torque_nm: float | None = None
     #: simulated seconds per wall-clock second of the execution, rendering excluded (not in
     #: the JSON), None when not executed
@@ -78,7 +81,8 @@ class GraspResult:
 
     @classmethod
     def start(cls, obj: LoadedObject, seed: int, stages: tuple[str, ...]) -> "GraspResult":
-        return cls(obj.name, obj.source, obj.scale, obj.pose, int(seed), tuple(stages))
+        return cls(obj.name, obj.source, obj.scale, obj.pose, int(seed), tuple(stages), float(obj.mass_kg),
+                   float(obj.friction), "mesh" if obj.mesh is not None else "none")
 
     def contacts(self) -> list[dict[str, Any]]:
         if self.grasp is None:
@@ -93,7 +97,9 @@ class GraspResult:
         if self.grasp is not None:
             q = self.grasp.quality
             g = {
+                "type": "precision",
                 "contacts": self.contacts(),
+                "holding": None,
                 "quality": {
                     "metric": q.metric,
                     "value": float(q.value),
@@ -112,6 +118,9 @@ class GraspResult:
                 "source": self.object_source,
                 "n_points": int(self.n_points),
                 "scale": float(self.scale),
+                "mass_kg": float(self.mass_kg),
+                "friction": float(self.friction),
+                "model": self.model,
                 "pose": {
                     "position": _l(self.pose[:3, 3]),
                     "quaternion_xyzw": _l(_quat(self.pose[:3, :3])),

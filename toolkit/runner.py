@@ -95,29 +95,45 @@ class TrialTask:
         return (self.obj.label, self.variant, str(self.trial))
 
 
-# per-process memo of pipelines: built once per worker (objects: ObjectRef.load() keeps its own)
-_PIPELINES: dict[str, Any] = {}
+class _Worker:
+    """What a process that runs trials keeps between them: the pipelines it resolved and the
+    robot stages' session, whose world is reused by the trials on the same object (objects:
+    ObjectRef.load() keeps its own)."""
+
+    def __init__(self):
+        self.pipelines: dict[str, Any] = {}
+        self.session = None
+
+    def pipeline(self, variant: str, raw: dict[str, Any]):
+        import json
+
+        from .pipeline import resolve_pipeline
+
+        k = json.dumps(raw, sort_keys=True, default=str)
+        if k not in self.pipelines:
+            self.pipelines[k] = resolve_pipeline(raw, where=f"variant {variant}")
+        return self.pipelines[k]
+
+    def robot_session(self):
+        if self.session is None:
+            from .stages.session import Session
+
+            self.session = Session()
+        return self.session
 
 
-def _cached_pipeline(variant: str, raw: dict[str, Any]):
-    import json
-
-    from .pipeline import resolve_pipeline
-
-    k = json.dumps(raw, sort_keys=True, default=str)
-    if k not in _PIPELINES:
-        _PIPELINES[k] = resolve_pipeline(raw, where=f"variant {variant}")
-    return _PIPELINES[k]
+_WORKER = _Worker()  # this process's
 
 
 def run_trial(task: TrialTask) -> dict[str, str]:
     """Run one trial and return its CSV row (strings); an exception becomes a ``crash`` row."""
-    from .pipeline import run_query
+    from .query import run_query
 
     try:
         obj = task.obj.load()  # once per process and object
-        pipe = _cached_pipeline(task.variant, task.pipeline)
-        res = run_query(obj, pipe, seed=task.seed, stages=task.stages)
+        pipe = _WORKER.pipeline(task.variant, task.pipeline)
+        session = _WORKER.robot_session() if len(task.stages) > 1 and obj.mesh is not None else None
+        res = run_query(obj, pipe, seed=task.seed, stages=task.stages, session=session)
     except Exception as exc:  # recorded, and the run goes on
         return crash_row(task, exc)
     return result_row(task, res)
@@ -186,16 +202,15 @@ def warm_up(stages: tuple[str, ...] = ()) -> None:
     """Import and build once per process what every trial needs, outside trial timings: open3d
     (~0.7 s) and the strategies; with a robot stage, also PyBullet, Pinocchio, the robot model
     and its kinematics (~0.3 s), which the first trial of each worker would otherwise pay for."""
+    from . import strategies  # noqa: F401  (every strategy module)
     from .cloud import open3d
-    from .registry import FAMILIES
 
     open3d()
-    for reg in FAMILIES.values():
-        reg.names()
     if len(stages) > 1:
         try:
-            from . import robot_stages  # noqa: F401  (the simulator and the IK solvers)
+            from .robot import world  # noqa: F401  (the simulator)
             from .robot.kinematics import load_kinematics
+            from .stages import ik, session  # noqa: F401
             from .robot.urdf import load_robot_model
         except ImportError:  # run_query reports it, trial by trial
             return

@@ -56,7 +56,6 @@ import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as p
 import trimesh
 
 from toolkit.errors import CloudError, InputError
@@ -199,8 +198,11 @@ def _render(mesh: trimesh.Trimesh, eye, target, up, camera: CameraModel):
     """Render depth + segmentation with TinyRenderer in a private DIRECT client.
 
     Returns (depth_buffer (H,W) float, object_mask (H,W) bool, view (4,4), proj (4,4)),
-    matrices in the usual row-major maths layout (PyBullet hands them out column-major).
+    matrices in the usual row-major maths layout (PyBullet hands them out column-major).  The
+    simulator is imported here, by the simulated sensor alone: loading a cloud does not need it.
     """
+    import pybullet as p
+
     fd, path = tempfile.mkstemp(suffix=".obj", prefix="toolkit_scan_")
     os.close(fd)
     cid = -1

@@ -1,7 +1,9 @@
-"""Pictures of a grasp query, like Fig. 6 of the paper: the object's point cloud, the two sets
-of slices (Fig. 3) and the six contacts with their outward normals.
+"""Pictures of a grasp query: the contacts (:func:`plot_contacts`, like Fig. 6 of the paper: the
+object's point cloud, the two sets of slices of Fig. 3 and the six contacts with their outward
+normals), the robot at the grasp (:func:`render_grasp`, like Fig. 7, PyBullet's CPU renderer)
+and the execution's frames (:func:`write_gif`, :func:`write_frames`).
 
-Two panels: a 3D perspective view (world frame) and the view from the robot side, an
+The contacts picture has two panels: a 3D perspective view (world frame) and the view from the robot side, an
 orthographic camera looking along -r (r = ``trace.robot_direction``, from the object towards
 the robot) with the world vertical up on screen.  r is orthogonal to the approach axis a, so a
 horizontal a lies along the screen's horizontal (the image plane is the plane of a and the
@@ -22,6 +24,7 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover
     from .result import GraspResult
 
+from .errors import InputError
 from .robot.description import FINGERS, SIDES  # grasp rows: right (thumb, index, middle), then left
 
 # Colours: the right hand in warm colours, the left hand in cool colours.
@@ -435,3 +438,64 @@ def _summary(sc: _Scene) -> str:
 
 
 __all__ = ["plot_contacts"]
+
+
+# ------------------------------------------------------------------ the robot and the execution
+VIEWS = (  # (eye offset from the object, title): from the robot's side, from above-behind, from the right
+    (np.array([0.0, -0.45, 0.75]), "from the robot, above"),
+    (np.array([0.0, 0.9, 0.9]), "from the far side"),
+    (np.array([1.0, 0.2, 0.3]), "from the right"),
+)
+
+
+def render_grasp(mesh, q: np.ndarray, path: str | Path, width: int = 480, height: int = 400) -> Path:
+    """Render the robot at joint values ``q`` (RobotModel order) with the object ``mesh``
+    (world coordinates) and its table, from three sides, into one PNG."""
+    import pybullet as p
+    from PIL import Image
+
+    from .robot.world import World
+
+    with World(visuals=True) as w:
+        w.load_object(mesh, interior=False)
+        k = {"physicsClientId": w.client}
+        vis = p.createVisualShape(
+            p.GEOM_MESH, vertices=np.asarray(mesh.vertices).tolist(), indices=np.asarray(mesh.faces).ravel().tolist(),
+            rgbaColor=[0.85, 0.55, 0.15, 1.0], **k,
+        )
+        p.createMultiBody(0, -1, vis, **k)
+        w.set_q(np.asarray(q, float))
+        c = np.asarray(mesh.bounds, float).mean(axis=0)
+        imgs = [w.render(width, height, eye=(c + off).tolist(), target=c.tolist(), fov=50) for off, _ in VIEWS]
+    path = Path(path)
+    Image.fromarray(np.hstack(imgs)).save(path)
+    return path
+
+
+def write_gif(frames, path: str | Path, fps: float = 10.0) -> Path:
+    """An animated GIF of ``frames`` ((h, w, 3) uint8 arrays) at ``fps``, looping; parent
+    directories are created.  Returns the path."""
+    from PIL import Image
+
+    frames = list(frames)
+    if not frames:
+        raise InputError("write_gif: no frames")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imgs = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=max(20, int(round(1000.0 / fps))), loop=0)
+    return path
+
+
+def write_frames(frames, out_dir: str | Path, prefix: str = "frame") -> list[Path]:
+    """Each frame as ``<out_dir>/<prefix>_0000.png`` ...; returns the paths."""
+    from PIL import Image
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, f in enumerate(frames):
+        pth = out_dir / f"{prefix}_{i:04d}.png"
+        Image.fromarray(np.asarray(f, dtype=np.uint8)).save(pth)
+        paths.append(pth)
+    return paths

@@ -11,7 +11,8 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ..registry import APPROACH, StrategyConfig
+from .families import APPROACH
+from ..registry import Strategy, StrategyConfig
 from .types import Approach, Cloud, SearchContext
 
 
@@ -30,16 +31,8 @@ def _orient(axes: np.ndarray, v: np.ndarray) -> np.ndarray:
     return axes * s[:, None]
 
 
-class _Base:
-    def __init__(self, config):
-        self.config = config
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.config!r})"
-
-
 @APPROACH.register("closest_to_v")
-class ClosestToV(_Base):
+class ClosestToV(Strategy):
     """The paper's rule: PCA inertia axes, smallest angle to v first, the others next."""
 
     class Config(StrategyConfig):
@@ -52,7 +45,7 @@ class ClosestToV(_Base):
 
 
 @APPROACH.register("longest_axis")
-class LongestAxis(_Base):
+class LongestAxis(Strategy):
     """PCA major axis first (largest variance), then the others by decreasing variance.
 
     Grasps a long object across its length, whatever its orientation to the robot."""
@@ -66,7 +59,7 @@ class LongestAxis(_Base):
 
 
 @APPROACH.register("bbox_closest_to_v")
-class BBoxClosestToV(_Base):
+class BBoxClosestToV(Strategy):
     """Axes of the minimum-volume oriented bounding box (open3d), smallest angle to v first.
 
     More stable than PCA on boxy objects, where two inertia axes nearly tie.  open3d's exact
@@ -95,7 +88,7 @@ class BBoxClosestToV(_Base):
 
 
 @APPROACH.register("fixed_v")
-class FixedV(_Base):
+class FixedV(Strategy):
     """Approach along v itself (the line through the arm bases), ignoring the object's shape;
     then the horizontal direction orthogonal to it, then the vertical (the default: with the
     object on a table, a horizontal axis puts both hands at its sides, clear of the table)."""

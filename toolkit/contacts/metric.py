@@ -20,6 +20,8 @@ A grasp not in force closure, or whose hull is degenerate, scores exactly 0.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -27,12 +29,12 @@ from pydantic import Field
 from scipy.optimize import nnls
 from scipy.spatial import ConvexHull, QhullError
 
+from .families import METRIC
 from ..linalg import cross3
-from ..registry import METRIC, StrategyConfig
+from ..catalog import DEFAULT_FRICTION
+from ..registry import Strategy, StrategyConfig
+from ..tolerances import GATE_RANK_REL, GATE_RESIDUAL_REL
 from .types import Quality
-
-GATE_RANK_TOL = 1e-6  # relative sigma_min; the Gram matrix resolves down to ~1e-8 (sqrt eps)
-GATE_RESIDUAL_TOL = 1e-9
 
 
 def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -69,12 +71,12 @@ def strict_force_closure(W: np.ndarray) -> bool:
     A = np.ascontiguousarray(W.T)
     b = -A.sum(axis=1)
     res = _nnls_residual(A, b, 50 * W.shape[0])
-    if res > GATE_RESIDUAL_TOL * max(1.0, float(np.linalg.norm(b))):
+    if res > GATE_RESIDUAL_REL * max(1.0, float(np.linalg.norm(b))):
         return False
     # rank 6 <=> sigma_min(W) > tol * max(1, sigma_max(W)); the eigenvalues of the 6x6 Gram
     # matrix are the squared singular values (cheaper than an SVD of W)
     ev = np.linalg.eigvalsh(A @ W)
-    return bool(ev[0] > (GATE_RANK_TOL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2)
+    return bool(ev[0] > (GATE_RANK_REL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2)
 
 
 try:  # scipy's compiled solver without the public wrapper's argument checks (~7 us of 40)
@@ -182,13 +184,29 @@ def _sphere_directions(k: int, seed: int = 12345) -> np.ndarray:
     return u / np.linalg.norm(u, axis=1, keepdims=True)
 
 
+@dataclass(frozen=True)
+class WrenchScreen:
+    """What the search needs to screen pairs in wrench space (:func:`~toolkit.contacts.search.candidate_grasps`)
+    for a metric whose value is Q1 over linearised cones with torques about the object."""
+
+    directions: np.ndarray  # (K, 6) unit directions of the support-function upper bound
+    threshold: float
+    mu: float
+    cone_edges: int
+    frame: Callable  # (points (k, 3), object centre (3,), object radius) -> (torque origin (3,), torque scale)
+    wrenches: Callable  # (points, normals, origin, scale) -> (k * cone_edges, 6)
+    quality: Callable  # (value, force closure, origin, scale) -> Quality
+
+
 @METRIC.register("ferrari_canny")
-class FerrariCanny:
+class FerrariCanny(Strategy):
     """L1 epsilon quality over linearised friction cones; non-force-closure scores 0."""
 
     class Config(StrategyConfig):
         name: Literal["ferrari_canny"] = "ferrari_canny"
-        mu: float = Field(0.4, gt=0.0, description="Coulomb friction coefficient")
+        mu: float | None = Field(
+            None, gt=0.0, description="Coulomb friction the test assumes; None: the object's (0.4 without an object)"
+        )
         cone_edges: int = Field(8, ge=3, le=64, description="edges of each linearised friction cone")
         threshold: float = Field(0.03, ge=0.0, description="a grasp is accepted when Q1 >= threshold")
         torque_scale_m: float | None = Field(
@@ -200,11 +218,16 @@ class FerrariCanny:
         screen_directions: int = Field(96, ge=0, description="support-function directions of the upper-bound screen")
 
     def __init__(self, config: Config):
-        self.config = config
-        self._dirs = _sphere_directions(config.screen_directions) if config.screen_directions else None
+        super().__init__(config)
+        self.mu = float(config.mu) if config.mu is not None else DEFAULT_FRICTION
+        self.screen_directions = _sphere_directions(config.screen_directions) if config.screen_directions else None
 
-    def __repr__(self) -> str:
-        return f"FerrariCanny({self.config!r})"
+    def wrench_screen(self) -> WrenchScreen | None:
+        """Torques about the object and upper-bound directions: the search's vectorised screen applies."""
+        if self.config.torque_origin != "object" or self.screen_directions is None:
+            return None
+        return WrenchScreen(self.screen_directions, self.config.threshold, self.mu, self.config.cone_edges,
+                            self.frame, self.wrenches, self.quality)
 
     def frame(self, points: np.ndarray, object_center: np.ndarray, object_radius: float) -> tuple[np.ndarray, float]:
         c = self.config
@@ -213,11 +236,11 @@ class FerrariCanny:
         return origin, scale
 
     def wrenches(self, points, normals, origin, scale) -> np.ndarray:
-        return primitive_wrenches(points, normals, self.config.mu, self.config.cone_edges, origin, scale)
+        return primitive_wrenches(points, normals, self.mu, self.config.cone_edges, origin, scale)
 
-    def _quality(self, value: float, fc: bool, origin, scale) -> Quality:
+    def quality(self, value: float, fc: bool, origin, scale) -> Quality:
         c = self.config
-        return Quality("ferrari_canny", value, fc, c.mu, c.cone_edges, scale, origin, c.threshold)
+        return Quality("ferrari_canny", value, fc, self.mu, c.cone_edges, scale, origin, c.threshold)
 
     def evaluate(
         self, points: np.ndarray, normals: np.ndarray, object_center: np.ndarray, object_radius: float, screen: bool = False
@@ -229,12 +252,12 @@ class FerrariCanny:
         origin, scale = self.frame(points, object_center, object_radius)
         nn = np.linalg.norm(normals, axis=1)
         if not (np.all(np.isfinite(points)) and np.all(np.isfinite(normals)) and np.all(nn > 1e-12)):
-            return self._quality(0.0, False, origin, scale)  # a contact without a normal cannot push
+            return self.quality(0.0, False, origin, scale)  # a contact without a normal cannot push
         W = self.wrenches(points, normals, origin, scale)
         if not strict_force_closure(W):
-            return self._quality(0.0, False, origin, scale)
-        if screen and self._dirs is not None:
-            upper = float((self._dirs @ W.T).max(axis=1).min())
+            return self.quality(0.0, False, origin, scale)
+        if screen and self.screen_directions is not None:
+            upper = float((self.screen_directions @ W.T).max(axis=1).min())
             if upper < self.config.threshold:
-                return self._quality(upper, True, origin, scale)
-        return self._quality(hull_epsilon(W), True, origin, scale)
+                return self.quality(upper, True, origin, scale)
+        return self.quality(hull_epsilon(W), True, origin, scale)

@@ -6,11 +6,12 @@ from typing import Literal
 
 from pydantic import Field
 
-from ..registry import PAIRING, StrategyConfig
+from .families import PAIRING
+from ..registry import Strategy, StrategyConfig
 
 
 @PAIRING.register("level_by_level")
-class LevelByLevel:
+class LevelByLevel(Strategy):
     """The paper's Fig. 5: slice levels paired outward-in, both hands at the same level first:
     (0,0), (1,1), (0,1), (1,0), (2,2), (1,2), (2,1), (0,2), (2,0) ... (by deepest level, then
     level gap), so the grasping points stay as level as possible; at most ``max_level_gap`` apart."""
@@ -18,12 +19,6 @@ class LevelByLevel:
     class Config(StrategyConfig):
         name: Literal["level_by_level"] = "level_by_level"
         max_level_gap: int | None = Field(None, ge=0, description="skip level pairs further apart; None: no limit")
-
-    def __init__(self, config: Config):
-        self.config = config
-
-    def __repr__(self) -> str:
-        return f"LevelByLevel({self.config!r})"
 
     def order(self, n_right: int, n_left: int) -> list[tuple[int, int]]:
         pairs = [(i, j) for i in range(n_right) for j in range(n_left)]
@@ -34,17 +29,11 @@ class LevelByLevel:
 
 
 @PAIRING.register("same_level")
-class SameLevel:
+class SameLevel(Strategy):
     """Only level pairs (i, i): both hands exactly as deep into the object."""
 
     class Config(StrategyConfig):
         name: Literal["same_level"] = "same_level"
-
-    def __init__(self, config: Config):
-        self.config = config
-
-    def __repr__(self) -> str:
-        return f"SameLevel({self.config!r})"
 
     def order(self, n_right: int, n_left: int) -> list[tuple[int, int]]:
         return [(i, i) for i in range(min(n_right, n_left))]

@@ -17,7 +17,8 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ..registry import SAMPLER, StrategyConfig
+from .families import SAMPLER
+from ..registry import Strategy, StrategyConfig
 from .types import Cloud, SearchContext, SliceSet, Triplets, empty_triplets
 
 MIN_BATCH = 64  # fewest drawn combinations checked per numpy pass
@@ -77,15 +78,16 @@ def _decode_ids(ids: np.ndarray, n_pairs: int) -> tuple[np.ndarray, np.ndarray, 
     return t, r - hi * (hi - 1) // 2, hi
 
 
-class _TripletSampler:
+class _TripletSampler(Strategy):
     """Shared machinery: Algorithm 2's random draw with IDs, batched in numpy."""
 
     def __init__(self, config):
-        self.config = config
+        super().__init__(config)
         self._caps: dict = {}  # (test, slices id, cloud id) -> (answer, slices, cloud): _per_hand
 
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.config!r})"
+    def passes(self, robot: bool = True) -> list["_TripletSampler"]:
+        """One pass: this sampler (a sampler with looser fallbacks overrides this)."""
+        return [self]
 
     # the per-slice point pools; the cross-slice sampler overrides the finger pool
     def thumb_direction(self, r_dir: np.ndarray) -> np.ndarray:

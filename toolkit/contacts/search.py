@@ -2,18 +2,20 @@
 level by level, and yield those whose quality passes the threshold, best order first.
 
 The caller decides whether a candidate is the grasp (IK, planning ...): the search
-is a generator, so a rejected candidate simply lets it go on (Algorithm 3's loop).
+is a generator, so a rejected candidate simply lets it go on (Algorithm 3's loop).  What the
+caller learns reaches the search as :class:`TripletExclusion`: the triplets that can no longer
+be part of a grasp.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from .metric import FerrariCanny, hull_nearest_facets, primitive_wrenches, strict_force_closure, weak_directions
+from .metric import hull_nearest_facets, primitive_wrenches, strict_force_closure, weak_directions
 from .types import Cloud, Grasp, Triplets
 
 SCREEN_CHUNK = 4096  # pairs screened per vectorised block
@@ -43,6 +45,49 @@ class SearchCounts:
     search_s: float = 0.0  # time spent in this search (metric + bookkeeping)
 
 
+@dataclass
+class TripletExclusion:
+    """The triplets the search skips: those for which a hand's IK failed, and, with a positive
+    ``radius_m``, those each of whose three contacts lies within that radius of the same
+    finger's contact in a failed triplet (the neighbours of a failure usually fail the same
+    way: the arm or the palm cannot get there).  ``points``: the searched cloud (n, 3)."""
+
+    points: np.ndarray
+    radius_m: float = 0.0
+    _failed: dict = field(default_factory=lambda: {"right": set(), "left": set()})
+    _failed_pts: dict = field(default_factory=lambda: {"right": [], "left": []})  # (9,) per failure
+    _masks: dict = field(default_factory=dict)  # id(triplets) -> (failures seen, triplets, mask)
+
+    def add(self, side: str, cloud_indices, contact_points: np.ndarray) -> None:
+        """A failed triplet of ``side``: its three cloud indices and contact points (3, 3)."""
+        self._failed[side].add(tuple(int(i) for i in cloud_indices))
+        self._failed_pts[side].append(np.asarray(contact_points, float).ravel())
+
+    def new_pass(self) -> None:
+        """A new pass of the search (a looser sampler): the failed triplets stay excluded,
+        their neighbourhoods no longer (the looser triplets next to them are what it is for)."""
+        self._failed_pts = {s: [] for s in self._failed}
+        self._masks.clear()
+
+    def excluded(self, triplets: Triplets) -> np.ndarray:
+        """(m,) bool: the rows of ``triplets`` (one hand, one level) the search skips."""
+        failed = self._failed[triplets.side]
+        hit = self._masks.get(id(triplets))
+        if hit is not None and hit[0] == len(failed) and hit[1] is triplets:
+            return hit[2]
+        mask = np.zeros(len(triplets), dtype=bool)
+        if failed:
+            mask = np.fromiter((tuple(int(i) for i in row) in failed for row in triplets.idx), bool, len(triplets))
+            pts = self._failed_pts[triplets.side]
+            if self.radius_m > 0 and pts and len(triplets):
+                T = self.points[triplets.idx].reshape(len(triplets), 3, 3)  # (m, finger, xyz)
+                F = np.array(pts).reshape(-1, 3, 3)
+                d = np.linalg.norm(T[:, None] - F[None], axis=3).max(axis=2)  # (m, failed)
+                mask |= (d <= self.radius_m).any(axis=1)
+        self._masks[id(triplets)] = (len(failed), triplets, mask)
+        return mask
+
+
 def _grasp(cloud: Cloud, tr: Triplets, tl: Triplets, a: int, b: int, q, axis) -> Grasp:
     idx = np.concatenate([tr.idx[a], tl.idx[b]])
     return Grasp(cloud.points[idx].copy(), cloud.normals[idx].copy(), idx, (tr.level, tl.level), q, axis)
@@ -60,7 +105,7 @@ def candidate_grasps(
     max_pairs: int,
     max_hulls: int,
     best_bound_first: bool = False,
-    exclude: Callable[[Triplets], np.ndarray] | None = None,
+    exclude: TripletExclusion | None = None,
 ) -> Iterator[Grasp]:
     """Yield accepted grasps in the order of ``level_pairs`` then (right row, left column).
 
@@ -86,9 +131,8 @@ def candidate_grasps(
     pair rejected by its bound (the pan's, 5 times in 6) costs no hull of 48 wrenches.  Other
     metrics are evaluated pair by pair.
 
-    ``exclude(triplets)``, when given, is asked before each block for a bool mask of the
-    triplets that can no longer be part of a grasp (their hand's IK failed): their pairs
-    are skipped without a hull."""
+    ``exclude``, when given, is asked before each block for the triplets that can no longer be
+    part of a grasp (their hand's IK failed): their pairs are skipped without a hull."""
     o, radius = cloud.barycenter, cloud.radius
     pairs_end, hulls_end = counts.pairs_tested + max_pairs, counts.hulls + max_hulls
 
@@ -96,28 +140,29 @@ def candidate_grasps(
         return counts.pairs_tested >= pairs_end or counts.hulls >= hulls_end or time.perf_counter() > deadline
 
     P, N = cloud.points, cloud.normals
-    fast = isinstance(metric, FerrariCanny) and metric.config.torque_origin == "object" and metric._dirs is not None
+    screen = metric.wrench_screen()
+    fast = screen is not None
     if fast:
-        origin, scale = metric.frame(P[:6], o, radius)
-        U = metric._dirs
-        thr = metric.config.threshold
+        origin, scale = screen.frame(P[:6], o, radius)
+        U = screen.directions
+        thr = screen.threshold
         learned = np.zeros((LEARN_MAX, 6))  # facet normals of hulls below the threshold (ring buffer)
         n_learned = 0
 
         # a 4-sided pyramid of half-width mu * sqrt(2) circumscribes the friction cone, so it holds
         # every linearised cone: the Q1 of its 24 wrenches (a hull ~5x cheaper than of 48) bounds
         # the grasp's from above
-        bound_cones = BOUND_CONES and metric.config.cone_edges > 4
+        bound_cones = BOUND_CONES and screen.cone_edges > 4
 
         def supports(t: Triplets) -> tuple[np.ndarray, np.ndarray]:
             pts = P[t.idx.reshape(-1)]
             nrm = N[t.idx.reshape(-1)]
-            W = metric.wrenches(pts, nrm, origin, scale).reshape(len(t), -1, 6)  # (m, 3E, 6)
+            W = screen.wrenches(pts, nrm, origin, scale).reshape(len(t), -1, 6)  # (m, 3E, 6)
             return W, (W @ U.T).max(axis=1)  # (m, 3E, 6), (m, K)
 
         def bound_wrenches(idx: np.ndarray) -> np.ndarray:
             """(24, 6) circumscribed-cone wrenches of the six contacts ``idx``."""
-            return primitive_wrenches(P[idx], N[idx], metric.config.mu * np.sqrt(2.0), 4, origin, scale)
+            return primitive_wrenches(P[idx], N[idx], screen.mu * np.sqrt(2.0), 4, origin, scale)
 
         def learn(normals: np.ndarray) -> None:
             nonlocal n_learned
@@ -147,8 +192,8 @@ def candidate_grasps(
                     return
                 upper = np.maximum(Hr[r0 : r0 + rows_per, None, :], Hl[None, :, :]).min(axis=2)
                 if exclude is not None:
-                    upper[exclude(tr)[r0 : r0 + rows_per]] = -np.inf
-                    upper[:, exclude(tl)] = -np.inf
+                    upper[exclude.excluded(tr)[r0 : r0 + rows_per]] = -np.inf
+                    upper[:, exclude.excluded(tl)] = -np.inf
                 base = counts.pairs_tested
                 flat = upper.reshape(-1)
                 hits = np.flatnonzero(flat >= thr)
@@ -160,7 +205,7 @@ def candidate_grasps(
                         counts.search_s += time.perf_counter() - t0
                         return
                     a, b = r0 + h // len(tl), h % len(tl)
-                    if exclude is not None and (exclude(tr)[a] or exclude(tl)[b]):
+                    if exclude is not None and (exclude.excluded(tr)[a] or exclude.excluded(tl)[b]):
                         continue  # a hand's IK failed for this triplet since the block was screened
                     W = np.concatenate([Wr[a], Wl[b]])
                     if n_learned:
@@ -199,7 +244,7 @@ def candidate_grasps(
                     counts.fc_pairs += 1
                     counts.pairs_tested = base + (upper.size if best_bound_first else int(h) + 1)
                     counts.search_s += time.perf_counter() - t0
-                    yield _grasp(cloud, tr, tl, a, b, metric._quality(value, True, origin, scale), axis)
+                    yield _grasp(cloud, tr, tl, a, b, screen.quality(value, True, origin, scale), axis)
                     t0 = time.perf_counter()
                 counts.pairs_tested = base + upper.size
             counts.search_s += time.perf_counter() - t0
@@ -208,7 +253,7 @@ def candidate_grasps(
                 for b in range(len(tl)):
                     if spent():
                         return
-                    if exclude is not None and (exclude(tr)[a] or exclude(tl)[b]):
+                    if exclude is not None and (exclude.excluded(tr)[a] or exclude.excluded(tl)[b]):
                         continue
                     t0 = time.perf_counter()
                     idx = np.concatenate([tr.idx[a], tl.idx[b]])

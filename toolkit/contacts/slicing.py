@@ -7,7 +7,8 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from ..registry import SLICER, StrategyConfig
+from .families import SLICER
+from ..registry import Strategy, StrategyConfig
 from .types import Cloud, SearchContext, Slice, SliceSet
 
 
@@ -18,7 +19,7 @@ def _slab_indices(order: np.ndarray, s_sorted: np.ndarray, centres: np.ndarray, 
 
 
 @SLICER.register("planar")
-class PlanarSlicer:
+class PlanarSlicer(Strategy):
     """The paper's slicer: a plane normal to a at each extreme, stepped by d towards O.
 
     Points within ``thickness_m / 2`` of a plane form a slice; at most ``max_slices``
@@ -30,12 +31,6 @@ class PlanarSlicer:
         step_m: float = Field(0.01, gt=0, description="d: distance between consecutive planes")
         thickness_m: float = Field(0.004, gt=0, description="slab width around each plane")
         max_slices: int | None = Field(None, ge=1, description="MaxSlice; None: from the finger length")
-
-    def __init__(self, config: Config):
-        self.config = config
-
-    def __repr__(self) -> str:
-        return f"PlanarSlicer({self.config!r})"
 
     def max_slices(self, ctx: SearchContext) -> int:
         c = self.config

@@ -2,7 +2,7 @@
 
 Planners see a validity function and joint bounds, never the simulator::
 
-    from toolkit.registry import PLANNER
+    from toolkit.strategies import PLANNER
     from toolkit.planning import PlanProblem
 
     planner = PLANNER.build({"name": "rrt_connect", "time_limit_s": 2.0})

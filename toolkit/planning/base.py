@@ -31,11 +31,10 @@ import numpy as np
 from pydantic import Field
 
 from ..errors import InputError
-from ..registry import StrategyConfig
+from ..registry import Strategy, StrategyConfig
+from ..tolerances import RECHECK_STEP_M  # Cartesian step of the re-check of every result
 from .path import describe_position, path_length, recheck
 
-#: Cartesian step of the re-check of every result, metres (``PlanProblem.displacement``)
-RECHECK_STEP_M = 0.01
 #: a search repeated after a failed re-check uses seed + RETRY_SEED_STRIDE * retry
 RETRY_SEED_STRIDE = 1_000_003
 
@@ -211,17 +210,11 @@ class _Query:
         )
 
 
-class Planner:
+class Planner(Strategy):
     """Base of the registered planners; subclasses implement :meth:`_search`."""
 
     #: False for planners whose result can vary between runs with the same seed
     deterministic: bool = True
-
-    def __init__(self, config: PlannerConfig):
-        self.config = config
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.config!r})"
 
     def _search(self, problem: PlanProblem, check: CountingCheck, deadline: float) -> SearchOutcome:
         """Find a path from ``problem.start`` to ``problem.goal`` (both valid, distinct)

@@ -29,7 +29,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from ..registry import PLANNER
+from .family import PLANNER
 from . import ompl_backend
 from .base import CountingCheck, PlannerConfig, PlanProblem, Planner, SearchOutcome
 from .path import joint_steps, lerp, segment_fractions

@@ -17,152 +17,20 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage
 
 from ..linalg import cross3
+from ..mesh import SignedDistance
+from ..tolerances import DISTAL_SINK_M
 from .description import SIDES
 
-SDF_PITCH_M = 0.005  # grid pitch of the object's signed distance
-SDF_PAD_M = 0.06  # the grid reaches this far outside the object's bounds
-#: what SignedDistance.lower_bound subtracts, in pitches: the half diagonal of a cell (0.87)
-#: the mesh may fill anywhere, plus slack for a surface cell the samples missed
-SDF_ERROR_PITCHES = 1.5
 HAND_LINKS = ("hand_support", "palm_link") + tuple(f"link_{k}.0" for k in range(16)) + tuple(f"link_{k}.0_tip" for k in (3, 7, 11, 15))
 WRIST_LINKS = ("wrist_1_link", "wrist_2_link", "wrist_3_link")
 RIGID_LINKS = ("palm_link", "hand_support", "wrist_3_link")  # fixed to the palm
 EDGE_STEP_M = 0.01  # spacing of the edge points of a box
-TOUCH_DEPTH_M = 0.003  # the distal phalanges' spheres may sink this far into the object
-
-
-@dataclass(frozen=True)
-class SignedDistance:
-    """Signed distance to a mesh on a regular grid (negative inside), trilinear between nodes.
-
-    Built from the interior occupancy (ray parity) by two Euclidean distance transforms;
-    a mesh that is not closed is treated as a shell one pitch thick."""
-
-    lo: np.ndarray  # (3,) world position of node (0, 0, 0)
-    pitch: float
-    values: np.ndarray  # (nx, ny, nz) metres
-    pad: float = 0.0  # the grid reaches at least this far beyond the mesh's bounds
-    #: (nx, ny, nz) distance from each node to the nearest node of a cell the mesh occupies
-    #: (interior or surface); what :meth:`lower_bound` reads.  None: ``values`` stand in
-    outer: np.ndarray | None = None
-
-    @classmethod
-    def from_mesh(cls, mesh, pitch: float = SDF_PITCH_M, pad: float = SDF_PAD_M) -> "SignedDistance":
-        from .world import mesh_hash
-
-        return _sdf_cached(mesh_hash(mesh), mesh, float(pitch), float(pad))
-
-    @cached_property
-    def _strides(self) -> np.ndarray:
-        """Flat-index steps of the grid's three axes (C order)."""
-        _, ny, nz = self.values.shape
-        return np.array([ny * nz, nz, 1])
-
-    @cached_property
-    def _corners(self) -> np.ndarray:
-        """Flat-index offsets of a cell's 8 corners, in (a, b, e) order."""
-        sx, sy, sz = self._strides
-        return np.array([a * sx + b * sy + e * sz for a in (0, 1) for b in (0, 1) for e in (0, 1)])
-
-    def lower_bound(self, pts: np.ndarray) -> np.ndarray:
-        """(m,) a distance that the true distance from ``pts`` to the mesh is not below: at the
-        nearest node, the distance to the nearest occupied cell's node (:attr:`outer`), less
-        the distance to that node (distances are 1-Lipschitz) and :data:`SDF_ERROR_PITCHES`
-        pitches (a cell's half diagonal, 0.87, and slack for surface cells the samples
-        missed); in an occupied cell, the signed value (at most 0) less the same; off the grid,
-        the distance to the grid's box plus its padding (the mesh is inside the padding)."""
-        pts = np.asarray(pts, dtype=float)
-        g = np.rint((pts - self.lo) * (1.0 / self.pitch))
-        hi = np.array(self.values.shape) - 1
-        gc = np.clip(g, 0, hi)
-        dv = pts - (self.lo + gc * self.pitch)
-        node = tuple(gc.astype(int).T)
-        d = self.values[node]
-        if self.outer is not None:  # inside (an occupied cell): the signed values, at most 0
-            o = self.outer[node]
-            d = np.where(o > 0, o, np.minimum(d, 0.0))
-        lb = d - np.sqrt(np.einsum("ij,ij->i", dv, dv)) - SDF_ERROR_PITCHES * self.pitch
-        off = (g != gc).any(axis=1)
-        if off.any():
-            out = np.maximum(np.maximum(self.lo - pts[off], pts[off] - (self.lo + hi * self.pitch)), 0.0)
-            lb[off] = np.linalg.norm(out, axis=1) + self.pad
-        return lb
-
-    def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(distance (m,), gradient (m, 3)) at ``pts`` (m, 3); outside the grid the distance
-        grows with the distance to the grid's box (the gradient points away from it)."""
-        g = (np.asarray(pts, float) - self.lo) / self.pitch
-        hi = np.array(self.values.shape) - 1
-        gc = np.clip(g, 0, hi - 1e-9)
-        i0 = np.floor(gc).astype(int)
-        f = gc - i0
-        # the 8 corner values in one gather: c[:, a, b, e] = V[x0 + a, y0 + b, z0 + e]
-        c = self.values.ravel()[(i0 @ self._strides)[:, None] + self._corners].reshape(-1, 2, 2, 2)
-        fx, fy, fz = f[:, 0:1, None], f[:, 1], f[:, 2]
-        cx = c[:, 0] * (1 - fx) + c[:, 1] * fx  # (m, 2, 2) over (y, z)
-        cxy = cx[:, 0] * (1 - fy[:, None]) + cx[:, 1] * fy[:, None]  # (m, 2) over z
-        d = cxy[:, 0] * (1 - fz) + cxy[:, 1] * fz
-        # gradient of the trilinear interpolant
-        dx = (c[:, 1] - c[:, 0])  # (m, 2, 2)
-        dxy = dx[:, 0] * (1 - fy[:, None]) + dx[:, 1] * fy[:, None]
-        gx = dxy[:, 0] * (1 - fz) + dxy[:, 1] * fz
-        dy = cx[:, 1] - cx[:, 0]  # (m, 2) over z
-        gy = dy[:, 0] * (1 - fz) + dy[:, 1] * fz
-        gz = cxy[:, 1] - cxy[:, 0]
-        grad = np.stack([gx, gy, gz], axis=1) / self.pitch
-        out = g - gc  # grid units outside the box, per axis
-        far = np.linalg.norm(out, axis=1)
-        if np.any(far > 0):
-            m = far > 0
-            d[m] += far[m] * self.pitch
-            grad[m] = out[m] / far[m, None]
-        return d, grad
-
-
-_SDF_MEMO: dict = {}
-
-
-def _sdf_cached(key, mesh, pitch, pad) -> SignedDistance:
-    k = (key, pitch, pad)
-    if k not in _SDF_MEMO:
-        if len(_SDF_MEMO) > 16:
-            _SDF_MEMO.clear()
-        _SDF_MEMO[k] = _build_sdf(mesh, pitch, pad)
-    return _SDF_MEMO[k]
-
-
-def _build_sdf(mesh, pitch: float, pad: float) -> SignedDistance:
-    from .world import interior_occupancy
-
-    lo = np.asarray(mesh.bounds[0], float) - pad
-    hi = np.asarray(mesh.bounds[1], float) + pad
-    shape = np.ceil((hi - lo) / pitch).astype(int) + 1
-    import trimesh
-
-    # the cells the surface passes through (dense surface samples, fixed seed)
-    n = int(min(2_000_000, max(20_000, mesh.area / pitch**2 * 16)))
-    pts = trimesh.sample.sample_surface(mesh, n, seed=0)[0]
-    ijk = np.clip(np.round((pts - lo) / pitch).astype(int), 0, shape - 1)
-    surface = np.zeros(shape, dtype=bool)
-    surface[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-    inside = interior_occupancy(mesh, lo, pitch, shape) if mesh.is_watertight else None
-    if inside is None or not inside.any():
-        inside = surface  # a shell
-    out_d = ndimage.distance_transform_edt(~inside, sampling=pitch)
-    in_d = ndimage.distance_transform_edt(inside, sampling=pitch)
-    # node-to-node distances put the surface half a pitch from the cells on either side
-    values = np.where(inside, -(in_d - 0.5 * pitch), out_d - 0.5 * pitch)
-    # the certificate's distance: to the nearest cell the object occupies, surface cells
-    # included (a wall thinner than a pitch can leave no node inside by ray parity)
-    outer = ndimage.distance_transform_edt(~(inside | surface), sampling=pitch)
-    return SignedDistance(lo, pitch, values, pad, outer)
 
 
 # --------------------------------------------------------------------------- link spheres
@@ -289,7 +157,7 @@ class Clearance:
         # (the PyBullet check allows 5 mm); every other link keeps the clearance
         self.object_ok = np.array([not n.endswith("_tip") for n in sp.links])
         self.object_need = sp.radii + np.where(
-            [n in self.touch_links for n in sp.links], -TOUCH_DEPTH_M, self.clearance_m
+            [n in self.touch_links for n in sp.links], -DISTAL_SINK_M, self.clearance_m
         )
         self.link_names = names
         # spheres of the links fixed to the palm, in the palm frame (for scoring palm poses)
@@ -391,4 +259,4 @@ class Clearance:
         return r, self.weight * J
 
 
-__all__ = ["Clearance", "LinkSpheres", "SignedDistance", "link_spheres", "SIDES"]
+__all__ = ["Clearance", "LinkSpheres", "link_spheres"]

@@ -23,13 +23,15 @@ from typing import Literal
 
 import numpy as np
 from pydantic import Field
-from scipy.linalg.lapack import dposv as _dposv
 
 from ..errors import ConfigError
-from ..linalg import skew
-from ..registry import IK, StrategyConfig
+from .families import IK
+from ..linalg import damped_step, pose, skew
+from ..registry import Strategy, StrategyConfig
+from ..tolerances import IK_CLEARANCE_TOL_M
 from .description import FINGERS
 from .kinematics import JointOrder, Kinematics, SideTargets, joint_permutation
+from .ur5 import ur_frames, wrap_all
 
 
 class IKConfig(StrategyConfig):
@@ -42,9 +44,6 @@ class IKConfig(StrategyConfig):
         True, description="keep the hand and wrist out of the object and the table while solving (spheres on a distance grid)"
     )
     clearance_m: float = Field(0.004, ge=0, le=0.05, description="gap those spheres keep (the PyBullet check keeps 3 mm)")
-
-
-CLEAR_TOL_M = 0.0015  # a solution may leave a sphere this far inside its clearance
 
 
 @dataclass
@@ -101,7 +100,7 @@ class SideProblem:
 
     def clear(self, r: np.ndarray) -> bool:
         """No clearance row of the residual ``r`` is violated by more than 1.5 mm."""
-        return len(r) <= 18 or float(r[18:].max()) < CLEAR_TOL_M * (self.clearance.weight if self.clearance else 1.0)
+        return len(r) <= 18 or float(r[18:].max()) < IK_CLEARANCE_TOL_M * (self.clearance.weight if self.clearance else 1.0)
 
     def errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(position error per finger (3,) m, pad angle per finger (3,) degrees).  The last
@@ -162,12 +161,8 @@ class IKWorld(JointOrder):
         return self._arm_pairs[key]
 
 
-class _Solver:
-    def __init__(self, config):
-        self.config = config
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.config!r})"
+class _Solver(Strategy):
+    """Restarts over :meth:`starts`, each descended by :meth:`descend`."""
 
     def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
         """Home first, then random perturbations of it (arm) and random finger joints."""
@@ -232,31 +227,6 @@ class JacobianTranspose(_Solver):
             if it % 50 == 0 and time.perf_counter() > deadline:
                 break
         return x
-
-
-MAX_STEP_RAD = 0.4  # largest joint change of one damped step
-
-
-def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """A^-1 b for a symmetric positive definite A (a damped normal matrix): LAPACK's Cholesky
-    solver, half the time of np.linalg.solve on 18 x 18; LU when A is not positive definite."""
-    _, x, info = _dposv(A, b)
-    return x if info == 0 else np.linalg.solve(A, b)
-
-
-def damped_step(J: np.ndarray, e: np.ndarray, lam: float) -> np.ndarray:
-    """J^T (J J^T + lambda^2 I)^-1 e, scaled down so no joint moves more than MAX_STEP_RAD.
-    (With more rows than joints the same step is (J^T J + lambda^2 I)^-1 J^T e, the smaller solve.)"""
-    if J.shape[0] > J.shape[1]:
-        A = J.T @ J
-        A.flat[:: A.shape[0] + 1] += lam**2
-        step = _spd_solve(A, J.T @ e)
-    else:
-        A = J @ J.T
-        A.flat[:: A.shape[0] + 1] += lam**2
-        step = J.T @ _spd_solve(A, e)
-    n = np.abs(step).max()
-    return step * (MAX_STEP_RAD / n) if n > MAX_STEP_RAD else step
 
 
 def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm: bool):
@@ -413,14 +383,14 @@ class AnalyticPalmLM(_Solver):
     def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
         import ur_analytic_ik
 
-        Xi, Yi = _ur_frames(pb.kin, pb.side, inverse=True)
+        Xi, Yi = ur_frames(pb.kin, pb.side, inverse=True)
         check = world is not None and self.config.arm_precheck != "never"
         first = self.config.arm_precheck == "after_first"  # the first start goes unchecked
         for fingers, T_w3_goal in hand_goals(pb, self.config.database_matches):
             sols = ur_analytic_ik.ur5.inverse_kinematics(Xi @ T_w3_goal @ Yi)
             if len(sols) == 0:
                 continue
-            cands = _wrap_all(np.asarray(sols, float).reshape(-1, 6), pb.lo[:6], pb.hi[:6], x_home[:6])
+            cands = wrap_all(np.asarray(sols, float).reshape(-1, 6), pb.lo[:6], pb.hi[:6], x_home[:6])
             cands = cands[np.argsort(np.abs(cands - x_home[:6]).sum(axis=1), kind="stable")]
             n = 0
             for qa in cands:
@@ -461,7 +431,7 @@ def hand_goals(pb: SideProblem, k: int) -> Iterator[tuple[np.ndarray, np.ndarray
     if pb.clearance is not None:
         score = score + PENETRATION_WEIGHT * pb.clearance.rigid_penetration_batch(R, t) ** 2
     for n in np.lexsort((np.arange(len(A)), score)):
-        yield np.clip(fingers[n], pb.lo[6:], pb.hi[6:]), _pose(t[n], R[n]) @ palm_to_w3
+        yield np.clip(fingers[n], pb.lo[6:], pb.hi[6:]), pose(t[n], R[n]) @ palm_to_w3
 
 
 def _horn_maps() -> tuple[np.ndarray, np.ndarray]:
@@ -525,36 +495,11 @@ def palm_goals(pb: SideProblem) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     for k, (fingers, a, palm_to_w3) in enumerate(_preshapes(pb.kin, pb.side)):
         R, t = kabsch(a, b)
         residual = float(np.sum((a @ R.T + t - b) ** 2))
-        fits.append((residual, k, fingers, _pose(t, R) @ palm_to_w3))
+        fits.append((residual, k, fingers, pose(t, R) @ palm_to_w3))
     for _, _, fingers, goal in sorted(fits, key=lambda f: (f[0], f[1])):
         yield np.clip(fingers, pb.lo[6:], pb.hi[6:]), goal
 
 
-def _pose(p: np.ndarray, R: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, p
-    return T
-
-
-_TURNS = 2 * np.pi * np.arange(-2, 3)
-
-
-def _wrap_into(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
-    """q + 2 pi k per joint, inside [lo, hi] and nearest ``ref``; None if a joint cannot fit."""
-    out = _wrap_all(np.asarray(q, float)[None], lo, hi, ref)
-    return out[0] if len(out) else None
-
-
-def _wrap_all(Q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """:func:`_wrap_into` for each row of ``Q`` (n, d) at once; the rows that fit, in order."""
-    C = Q[:, :, None] + _TURNS  # (n, d, 5)
-    inside = (C >= lo[:, None] - 1e-9) & (C <= hi[:, None] + 1e-9)
-    cost = np.where(inside, np.abs(C - ref[:, None]), np.inf)
-    fits = inside.any(axis=2).all(axis=1)
-    return (Q + _TURNS[cost.argmin(axis=2)])[fits]  # (the same sums as C's entries)
-
-
-_UR_FRAMES: dict = {}
 _PRESHAPES: dict = {}
 
 
@@ -573,8 +518,8 @@ def _preshapes(kin: Kinematics, side: str) -> list[tuple[np.ndarray, np.ndarray,
                 q[kin.finger_dofs[(side, f)]] = vals
             q = kin.clip(q)
             kin.update(q)
-            T_palm = _pose(*kin.frame_pose(kin.palm_frames[side]))
-            T_w3 = _pose(*kin.frame_pose(kin.wrist_frames[side]))
+            T_palm = pose(*kin.frame_pose(kin.palm_frames[side]))
+            T_w3 = pose(*kin.frame_pose(kin.wrist_frames[side]))
             Ti = np.linalg.inv(T_palm)
             pts, zs = [], []
             for f in FINGERS:
@@ -594,35 +539,6 @@ def _preshape_arrays(kin: Kinematics, side: str) -> tuple[np.ndarray, np.ndarray
         pre = _preshapes(kin, side)
         _PRESHAPES[key] = (np.array([f for f, _, _ in pre]), np.array([a for _, a, _ in pre]))
     return _PRESHAPES[key]
-
-
-def _ur_frames(kin: Kinematics, side: str, inverse: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """X, Y with T_world_wrist3(q) = X @ FK_ur5_dh(q_arm) @ Y (fitted once from the model at q = 0
-    and q = 0.3 per joint; ur-analytic-ik uses the standard DH base and flange frames); with
-    ``inverse``, their inverses (kept too)."""
-    if inverse:
-        key = (kin.urdf, side, "inverse")
-        if key not in _UR_FRAMES:
-            _UR_FRAMES[key] = tuple(np.linalg.inv(T) for T in _ur_frames(kin, side))
-        return _UR_FRAMES[key]
-    key = (kin.urdf, side)
-    if key not in _UR_FRAMES:
-        import ur_analytic_ik
-        from scipy.spatial.transform import Rotation
-
-        # ur_description: tool0 = wrist_3_link * (xyz 0 0.0823 0, rpy -pi/2 0 0); DH base = base_link * Rz(pi)
-        Y = np.linalg.inv(_pose(np.array([0.0, 0.0823, 0.0]), Rotation.from_euler("xyz", (-np.pi / 2, 0, 0)).as_matrix()))
-        q = np.zeros(kin.nq)
-        A = kin.pose_of(q, f"{side}_wrist_3_link")
-        B = ur_analytic_ik.ur5.forward_kinematics(*q[kin.arm_dofs[side]])
-        X = A @ np.linalg.inv(Y) @ np.linalg.inv(B)
-        q2 = q.copy()
-        q2[kin.arm_dofs[side]] = 0.3
-        err = np.abs(kin.pose_of(q2, f"{side}_wrist_3_link") - X @ ur_analytic_ik.ur5.forward_kinematics(*q2[kin.arm_dofs[side]]) @ Y).max()
-        if err > 1e-6:
-            raise RuntimeError(f"UR5 frames of {side} arm do not match the analytic model (error {err:.2e})")
-        _UR_FRAMES[key] = (X, Y)
-    return _UR_FRAMES[key]
 
 
 @IK.register("pybullet")
@@ -649,7 +565,7 @@ class PyBulletIK(_NumericStarts):
         import pybullet as p
 
         w = world.world
-        k = w._k
+        k = {"physicsClientId": w.client}
         body = w.robot
         side = pb.side
         contact = [w.link_index(world.model.contact_links[side][f]) for f in FINGERS]
@@ -659,7 +575,7 @@ class PyBulletIK(_NumericStarts):
         links = contact + parent
         targets = [list(map(float, t)) for t in np.vstack([tgt_c, tgt_s])]
         lo, hi = world.model.lower, world.model.upper
-        perm = w._dof_perm
+        perm = w.dof_permutation
         lo_d, hi_d = np.empty(len(lo)), np.empty(len(hi))
         lo_d[perm], hi_d[perm] = lo, hi
         deadline = time.perf_counter() + self.config.time_budget_s

@@ -4,6 +4,10 @@ The IK solvers work on one side at a time: the two arms share no joint, so the
 whole-system problem splits into two independent 18-DOF problems (arm 6 + thumb,
 index, middle 4 each); the ring finger is held tucked.  The joint order of ``q``
 is the model's (every movable joint of the URDF, as Pinocchio lists them).
+
+Model apart from state: the Pinocchio ``Model`` of a URDF is built once per process and never
+written; each :class:`Kinematics` has its own ``Data``, which every ``update`` writes.  A
+query's :class:`~toolkit.stages.Session` owns one.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .description import FINGERS, SIDES
-from .urdf import FINGER_JOINT_NUMBERS, UR5_JOINTS
+from .urdf import FINGER_JOINT_NUMBERS, UR5_JOINTS, RobotModel
 
 def finger_joint_names(side: str, finger: str) -> list[str]:
     return [f"{side}_joint_{k}.0" for k in FINGER_JOINT_NUMBERS[finger]]
@@ -54,15 +58,23 @@ class JointOrder:
         return np.asarray(q_kin)[self.perm]
 
 
+@lru_cache(maxsize=4)
+def _pinocchio_model(urdf: str):
+    import pinocchio as pin
+
+    return pin.buildModelFromUrdf(urdf)
+
+
 class Kinematics:
-    """Pinocchio model of the robot URDF: contact-frame poses and Jacobians."""
+    """Pinocchio model of the robot URDF (shared, read-only) and this instance's own data:
+    contact-frame poses and Jacobians."""
 
     def __init__(self, urdf: Path | str):
         import pinocchio as pin
 
         self._pin = pin
         self.urdf = str(urdf)
-        self.model = pin.buildModelFromUrdf(self.urdf)
+        self.model = _pinocchio_model(self.urdf)
         self.data = self.model.createData()
         m = self.model
         self.joint_names: tuple[str, ...] = tuple(m.names[1:])
@@ -122,11 +134,31 @@ class Kinematics:
         return T
 
 
-@lru_cache(maxsize=4)
 def load_kinematics(urdf: str | None = None) -> Kinematics:
+    """A new :class:`Kinematics` of ``urdf`` (default: the robot's), with data of its own."""
     from .urdf import ROBOT_URDF
 
     return Kinematics(urdf or ROBOT_URDF)
+
+
+@dataclass(frozen=True)
+class RobotJoints(JointOrder):
+    """The robot model's joint order (World, JSON) against the kinematics', and the model
+    indices of each arm's joints and of each used finger's (base to tip)."""
+
+    model: RobotModel
+    kin: Kinematics
+    perm: np.ndarray  # model joint i is kinematics index perm[i]
+    arm: dict  # side -> (6,) model indices
+    finger: dict  # (side, finger) -> (4,) model indices
+
+    @classmethod
+    def create(cls, model: RobotModel, kin: Kinematics) -> "RobotJoints":
+        return cls(
+            model, kin, joint_permutation(kin, model.joint_names),
+            {s: model.indices(model.arm_joints[s]) for s in SIDES},
+            {(s, f): model.indices(model.finger_joints[s][f]) for s in SIDES for f in FINGERS},
+        )
 
 
 @dataclass(frozen=True)

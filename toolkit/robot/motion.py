@@ -25,14 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ..failures import Failure
+from ..planning.base import PlanProblem
+from ..planning.path import path_length, recheck
+from ..tolerances import APPROACH_MARGIN_M, TRANSIT_MARGIN_M, TRANSIT_SUPPORT_MARGIN_M
 from .description import SIDES
-
-TRANSIT_MARGIN_M = 0.0  # clearance between the robot's own links during transit (touching is a collision)
-#: clearance of every link from the support during transit: the arms follow a path with a
-#: tracking error (about 0.01 rad at 1 rad/s in physics), and an arm planned to pass the table
-#: within millimetres hits it (rugby ball, seed 2: 2 mm, 978 N on the table edge)
-TRANSIT_SUPPORT_MARGIN_M = 0.01
-APPROACH_MARGIN_M = 0.0
+from .kinematics import RobotJoints
+from .pregrasp import palm_lift_waypoints, pregrasp_candidates
 
 
 class MotionConfig(BaseModel):
@@ -56,13 +55,17 @@ class MotionOutcome:
     planning_ms: float = 0.0
     n_checks: int = 0
     path_length_rad: float = 0.0
+    failure: Failure | None = None
 
 
 class GraspMotion:
-    """Builds and checks the approach of one grasp with a planner strategy."""
+    """Builds and checks the approach of one grasp with a planner strategy (``joints``: the
+    kinematics the displacement and the palm poses are computed with)."""
 
-    def __init__(self, world, model, kin, order, planner, config: MotionConfig | None = None):
-        self.world, self.model, self.kin, self.order = world, model, kin, order
+    def __init__(self, world, joints: RobotJoints, planner, config: MotionConfig | None = None):
+        self.world, self.joints = world, joints
+        self.model, self.kin = joints.model, joints.kin
+        model, kin = self.model, self.kin
         self.planner = planner
         self.config = config or MotionConfig()
         self.arm_idx = np.concatenate([model.indices(model.arm_joints[s]) for s in SIDES])
@@ -94,7 +97,7 @@ class GraspMotion:
         hit = self._fk_memo.get(key)
         if hit is not None:
             return hit
-        self.kin.update(self.order.to_kin(q_model))
+        self.kin.update(self.joints.to_kin(q_model))
         oMf = self.kin.data.oMf
         pts = np.array([oMf[f].translation for f in self._disp_frames])
         if len(self._fk_memo) >= 2:
@@ -110,21 +113,15 @@ class GraspMotion:
     def raised(self, q_pre: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
         """Arm joints of ``q_pre`` with both palms raised by each of ``via_lift_m`` (orientation
         kept, damped least squares), those within the joint limits."""
-        from .execution import _Robot, palm_lift_waypoints
-
-        robot = _Robot.create(self.world)
         out = []
         for dz in self.config.via_lift_m:
-            x = palm_lift_waypoints(robot, q_pre, dz, step_m=0.02)[-1][self.arm_idx]
+            x = palm_lift_waypoints(self.joints, q_pre, dz, step_m=0.02)[-1][self.arm_idx]
             if np.all((x >= lo) & (x <= hi)):
                 out.append(x)
         return tuple(out)
 
     # ------------------------------------------------------------------ the path
     def plan(self, q_grasp: np.ndarray, seed: int = 0) -> MotionOutcome:
-        from ..planning.base import PlanProblem
-        from ..planning.path import path_length, recheck
-
         t0 = time.perf_counter()
         self.checks = 0
         home = self.model.home.copy()
@@ -132,33 +129,31 @@ class GraspMotion:
         q_home_open = home.copy()
         fing = np.setdiff1d(np.arange(len(home)), self.arm_idx)
 
-        def fail(reason: str, wp=None) -> MotionOutcome:
+        def fail(failure: Failure, reason: str, wp=None) -> MotionOutcome:
             return MotionOutcome(False, np.asarray(wp if wp is not None else [home]), reason,
-                                 (time.perf_counter() - t0) * 1e3, self.checks)
+                                 (time.perf_counter() - t0) * 1e3, self.checks, failure=failure)
 
         # the approach first (cheap, and where most grasps fail): the pre-grasp candidates
         # open the fingers away from the surface (widest first) and back the palms off; the
         # first whose straight final approach and finger opening at home are clear is taken
-        from .execution import pregrasp_candidates
-
         step = self.config.recheck_step_m
         q_pre = q_open = None
-        reason = "no collision-free pre-grasp pose (palm retreat)"
+        failure, reason = Failure.NO_PREGRASP, "no collision-free pre-grasp pose (palm retreat)"
         opens = (self.config.open_rad, 0.5 * self.config.open_rad, 0.0)
-        for q_try, q_o in pregrasp_candidates(self.world, q_grasp, opens, self.config.retreat_m):
+        for q_try, q_o in pregrasp_candidates(self.world, self.joints, q_grasp, opens, self.config.retreat_m):
             if not self.valid_transit(q_try):
                 continue
             if not recheck(np.stack([q_try, q_o, q_grasp]), self.valid_approach, self.displacement, step).ok:
-                reason = "the final approach to the grasp collides"
+                failure, reason = Failure.APPROACH_COLLIDES, "the final approach to the grasp collides"
                 continue
             q_home_open[fing] = q_o[fing]  # the fingers take the pre-grasp opening at home
             if not recheck(np.stack([home, q_home_open]), self.valid_transit, self.displacement, step).ok:
-                reason = "the fingers cannot open at home without a collision"
+                failure, reason = Failure.FINGERS_CANNOT_OPEN, "the fingers cannot open at home without a collision"
                 continue
             q_pre, q_open = q_try, q_o
             break
         if q_pre is None:
-            return fail(reason)
+            return fail(failure, reason)
         lo, hi = self.model.lower[self.arm_idx], self.model.upper[self.arm_idx]
 
         def valid_arms(x: np.ndarray) -> bool:
@@ -183,7 +178,7 @@ class GraspMotion:
         transit = np.repeat(q_home_open[None], len(res.waypoints), axis=0)
         transit[:, self.arm_idx] = res.waypoints
         if not res.success:
-            return fail(f"transit: {res.reason}", np.vstack([home[None], transit]))
+            return fail(Failure.NO_TRANSIT, f"transit: {res.reason}", np.vstack([home[None], transit]))
         wp = np.vstack([home[None], transit, q_open[None], q_grasp[None]])
         diffs = np.abs(np.diff(wp, axis=0)).sum(axis=1)
         keep = np.concatenate([[True], diffs > 1e-12])  # drop repeated configurations

@@ -10,23 +10,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..linalg import pose
 from .description import FINGERS
-from .ik import _pose, _ur_frames, _wrap_into
 from .kinematics import Kinematics, SideTargets
-
-
-def arm_for_wrist_pose(kin: Kinematics, side: str, T_w3: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
-    """Analytic UR5 solution (within limits, nearest ``ref``) for a wrist_3 pose, or None."""
-    import ur_analytic_ik
-
-    X, Y = _ur_frames(kin, side)
-    arm = kin.arm_dofs[side]
-    best = None
-    for qa in ur_analytic_ik.ur5.inverse_kinematics(np.linalg.inv(X) @ T_w3 @ np.linalg.inv(Y)):
-        qa = _wrap_into(qa, kin.lower[arm], kin.upper[arm], ref)
-        if qa is not None and (best is None or np.abs(qa - ref).sum() < np.abs(best - ref).sum()):
-            best = qa
-    return best
+from .ur5 import arm_for_wrist_pose
 
 
 def random_side_target(
@@ -44,11 +31,11 @@ def random_side_target(
     contacts it reaches.  ``valid(q) -> bool`` (e.g. collision-free) filters configurations."""
     palm, w3 = kin.palm_frames[side], kin.wrist_frames[side]
     kin.update(home)
-    palm_to_w3 = np.linalg.inv(_pose(*kin.frame_pose(palm))) @ _pose(*kin.frame_pose(w3))
+    palm_to_w3 = np.linalg.inv(pose(*kin.frame_pose(palm))) @ pose(*kin.frame_pose(w3))
     for _ in range(max_tries):
         pos = np.asarray(centre, float) + rng.normal(scale=spread_m, size=3)
         R = Rotation.random(random_state=int(rng.integers(2**31 - 1))).as_matrix()
-        qa = arm_for_wrist_pose(kin, side, _pose(pos, R) @ palm_to_w3, home[kin.arm_dofs[side]])
+        qa = arm_for_wrist_pose(kin, side, pose(pos, R) @ palm_to_w3, home[kin.arm_dofs[side]])
         if qa is None:
             continue
         q = home.copy()

@@ -34,9 +34,7 @@ distance is below its threshold (``margin``; for links allowed to touch the obje
 
 from __future__ import annotations
 
-import hashlib
 import itertools
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,14 +44,11 @@ import pybullet as p
 
 from ..errors import InputError, ToolkitError
 from ..linalg import cross3
+from ..mesh import InteriorGrid, SignedDistance, convex_decomposition
+from ..tolerances import ALLOWED_DEPTH_M, CERTIFY_EPS_M, SPHERE_SLACK_M, TOUCH_TOL_M
 from .description import DESCRIPTION_FILE, SIDES, load_support
 from .urdf import USED_FINGERS, RobotModel, load_robot_model, resolved_urdf
 
-ALLOWED_DEPTH_M = 0.005  # links allowed to touch the object may penetrate it this deep
-TOUCH_TOL_M = 1e-6  # distances within this of the threshold count as touching, not colliding
-SPHERE_SLACK_M = 1e-3  # bounding spheres are inflated by this before the exact query
-CERTIFY_EPS_M = 1e-3  # a bounding sphere certifies a link clear with this much to spare
-GRID_PITCH_M = 0.004  # occupancy grid of the object's interior
 OBJECT = "object"
 SUPPORT = "support"
 
@@ -88,80 +83,6 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
     )
 
 
-def mesh_hash(mesh) -> str:
-    """Content hash of a trimesh (vertices and faces)."""
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
-    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
-    return h.hexdigest()[:20]
-
-
-def _decomposition_cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "bimanual-grasp-toolkit" / "vhacd"
-
-
-_DECOMP_MEMO: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-
-
-def convex_decomposition(mesh, **vhacd_args) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Approximate convex decomposition of ``mesh`` as [(vertices (k,3), faces (f,3))], through
-    trimesh/vhacdx (slow: seconds); cached per mesh hash in memory and on disk."""
-    key = mesh_hash(mesh) + hashlib.sha256(repr(sorted(vhacd_args.items())).encode()).hexdigest()[:8]
-    if key in _DECOMP_MEMO:
-        return _DECOMP_MEMO[key]
-    path = _decomposition_cache_dir() / f"{key}.npz"
-    parts: list[tuple[np.ndarray, np.ndarray]] = []
-    if path.is_file():
-        with np.load(path) as z:
-            parts = [(z[f"v{i}"], z[f"f{i}"]) for i in range(int(z["n"]))]
-    else:
-        from trimesh.decomposition import convex_decomposition as _vhacd
-
-        out = _vhacd(mesh, **vhacd_args)
-        out = out if isinstance(out, list) else [out]
-        for d in out:
-            v, f = (d["vertices"], d["faces"]) if isinstance(d, dict) else (d.vertices, d.faces)
-            parts.append((np.asarray(v, dtype=float), np.asarray(f, dtype=np.int64)))
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            arrays = {f"v{i}": v for i, (v, _) in enumerate(parts)} | {f"f{i}": f for i, (_, f) in enumerate(parts)}
-            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-            np.savez_compressed(tmp, n=len(parts), **arrays)
-            os.replace(tmp, path)
-        except OSError:
-            pass  # the cache is an optimisation
-    _DECOMP_MEMO[key] = parts
-    return parts
-
-
-def interior_occupancy(mesh, lo: np.ndarray, pitch: float, shape) -> np.ndarray:
-    """(nx, ny, nz) bool: is the grid node ``lo + pitch * (i, j, k)`` inside the closed
-    ``mesh``?  One ray cast along +z per column, parity of the crossings below each node."""
-    shape = tuple(int(s) for s in shape)
-    xs = lo[0] + pitch * np.arange(shape[0])
-    ys = lo[1] + pitch * np.arange(shape[1])
-    zs = lo[2] + pitch * np.arange(shape[2])
-    gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    # a tiny irrational offset keeps the rays off edges and vertices of axis-aligned meshes
-    ox = gx.ravel() + pitch * 1.234567e-3
-    oy = gy.ravel() + pitch * 2.345678e-3
-    origins = np.c_[ox, oy, np.full(ox.size, mesh.bounds[0][2] - 1.0)]
-    dirs = np.tile([0.0, 0.0, 1.0], (ox.size, 1))
-    locs, ray_idx, _ = mesh.ray.intersects_location(origins, dirs, multiple_hits=True)
-    occ = np.zeros(shape, dtype=bool)
-    order = np.argsort(ray_idx, kind="stable")
-    ray_idx, hz = ray_idx[order], locs[order, 2]
-    bounds = np.searchsorted(ray_idx, np.arange(ox.size + 1))
-    for r in np.nonzero(np.diff(bounds))[0]:
-        h = np.sort(hz[bounds[r] : bounds[r + 1]])
-        if h.size < 2:
-            continue
-        below = np.searchsorted(h, zs)  # crossings below each node
-        occ.flat[r * shape[2] : (r + 1) * shape[2]] = (below % 2) == 1
-    return occ
-
-
 def _circumscribed_ring(r: float, n: int = 32) -> np.ndarray:
     """(n, 2) vertices of a regular n-gon whose convex hull contains the circle of radius r."""
     a = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
@@ -176,25 +97,6 @@ def _circumscribed_sphere_points(r: float) -> np.ndarray:
     rr = r / np.cos(np.pi / (2 * n)) / np.cos(np.pi / 32)
     pts = [np.c_[_circumscribed_ring(rr * np.cos(b)), np.full(32, rr * np.sin(b))] for b in lat]
     return np.vstack(pts)
-
-
-class _InteriorGrid:
-    """Occupancy of a closed mesh's interior on a regular grid (:func:`interior_occupancy`)."""
-
-    def __init__(self, mesh, pitch: float = GRID_PITCH_M):
-        lo, hi = mesh.bounds
-        self.lo = lo - pitch
-        shape = np.ceil((hi - lo + 2 * pitch) / pitch).astype(int) + 1
-        self.pitch = pitch
-        self.occ = interior_occupancy(mesh, self.lo, pitch, shape)
-
-    def contains(self, pts: np.ndarray) -> np.ndarray:
-        ijk = np.round((pts - self.lo) / self.pitch).astype(int)
-        ok = np.all((ijk >= 0) & (ijk < np.array(self.occ.shape)), axis=1)
-        out = np.zeros(len(pts), dtype=bool)
-        i = ijk[ok]
-        out[ok] = self.occ[i[:, 0], i[:, 1], i[:, 2]]
-        return out
 
 
 class World:
@@ -213,7 +115,7 @@ class World:
         self.support_id: int | None = None
         self.support_top_z: float | None = None
         self._object_mesh = None
-        self._grid: _InteriorGrid | None = None
+        self._grid: InteriorGrid | None = None
         self._sdf = None  # the object's SignedDistance, built at the first certified query
         self._certify_need: dict = {}
         self._moving_pairs: dict[frozenset, np.ndarray] = {}
@@ -488,6 +390,17 @@ class World:
         self.client
         return self._k
 
+    @property
+    def joint_indices(self) -> list[int]:
+        """PyBullet joint index of each movable joint, in ``model.joint_names`` order."""
+        return list(self._q_index)
+
+    @property
+    def dof_permutation(self) -> np.ndarray:
+        """PyBullet's degree-of-freedom index (its order of movable joints, as in
+        ``calculateJacobian``) of each joint in ``model.joint_names`` order."""
+        return self._dof_perm.copy()
+
     def jacobian(self, link: str, q=None, local_point=(0.0, 0.0, 0.0)) -> np.ndarray:
         """(6, n) world-frame Jacobian [linear; angular] of ``local_point`` (link URDF frame, m) on
         ``link``, columns in ``model.joint_names`` order, at ``q`` (or the current configuration)."""
@@ -528,7 +441,7 @@ class World:
         self.object_id = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, **k)
         self._object_mesh = mesh
         self._object_bounds = np.array(mesh.bounds, dtype=float)
-        self._grid = _InteriorGrid(mesh) if interior and mesh.is_watertight else None
+        self._grid = InteriorGrid(mesh) if interior and mesh.is_watertight else None
         if support:
             self.add_support()
         return self.object_id
@@ -768,8 +681,6 @@ class World:
 
     def _object_sdf(self):
         if self._sdf is None:
-            from .clearance import SignedDistance
-
             self._sdf = SignedDistance.from_mesh(self._object_mesh)
         return self._sdf
 

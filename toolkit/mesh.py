@@ -1,0 +1,240 @@
+"""Mesh utilities with no simulator: content hashes, the convex decomposition cache, the
+interior occupancy of a closed mesh and its signed distance on a grid.
+
+Meshes are ``trimesh.Trimesh`` in world coordinates, metres.  The grids are what the
+collision queries (:mod:`toolkit.robot.world`) and the IK's clearance terms
+(:mod:`toolkit.robot.clearance`) read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from .tolerances import SDF_ERROR_PITCHES
+
+GRID_PITCH_M = 0.004  # occupancy grid of the object's interior (collision queries)
+SDF_PITCH_M = 0.005  # grid pitch of the object's signed distance
+SDF_PAD_M = 0.06  # the signed-distance grid reaches this far outside the object's bounds
+
+
+def mesh_hash(mesh) -> str:
+    """Content hash of a trimesh (vertices and faces)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()[:20]
+
+
+def _decomposition_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "bimanual-grasp-toolkit" / "vhacd"
+
+
+_DECOMP_MEMO: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+
+
+def convex_decomposition(mesh, **vhacd_args) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Approximate convex decomposition of ``mesh`` as [(vertices (k,3), faces (f,3))], through
+    trimesh/vhacdx (slow: seconds); cached per mesh hash in memory and on disk."""
+    key = mesh_hash(mesh) + hashlib.sha256(repr(sorted(vhacd_args.items())).encode()).hexdigest()[:8]
+    if key in _DECOMP_MEMO:
+        return _DECOMP_MEMO[key]
+    path = _decomposition_cache_dir() / f"{key}.npz"
+    parts: list[tuple[np.ndarray, np.ndarray]] = []
+    if path.is_file():
+        with np.load(path) as z:
+            parts = [(z[f"v{i}"], z[f"f{i}"]) for i in range(int(z["n"]))]
+    else:
+        from trimesh.decomposition import convex_decomposition as _vhacd
+
+        out = _vhacd(mesh, **vhacd_args)
+        out = out if isinstance(out, list) else [out]
+        for d in out:
+            v, f = (d["vertices"], d["faces"]) if isinstance(d, dict) else (d.vertices, d.faces)
+            parts.append((np.asarray(v, dtype=float), np.asarray(f, dtype=np.int64)))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            arrays = {f"v{i}": v for i, (v, _) in enumerate(parts)} | {f"f{i}": f for i, (_, f) in enumerate(parts)}
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+            np.savez_compressed(tmp, n=len(parts), **arrays)
+            os.replace(tmp, path)
+        except OSError:
+            pass  # the cache is an optimisation
+    _DECOMP_MEMO[key] = parts
+    return parts
+
+
+def interior_occupancy(mesh, lo: np.ndarray, pitch: float, shape) -> np.ndarray:
+    """(nx, ny, nz) bool: is the grid node ``lo + pitch * (i, j, k)`` inside the closed
+    ``mesh``?  One ray cast along +z per column, parity of the crossings below each node."""
+    shape = tuple(int(s) for s in shape)
+    xs = lo[0] + pitch * np.arange(shape[0])
+    ys = lo[1] + pitch * np.arange(shape[1])
+    zs = lo[2] + pitch * np.arange(shape[2])
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    # a tiny irrational offset keeps the rays off edges and vertices of axis-aligned meshes
+    ox = gx.ravel() + pitch * 1.234567e-3
+    oy = gy.ravel() + pitch * 2.345678e-3
+    origins = np.c_[ox, oy, np.full(ox.size, mesh.bounds[0][2] - 1.0)]
+    dirs = np.tile([0.0, 0.0, 1.0], (ox.size, 1))
+    locs, ray_idx, _ = mesh.ray.intersects_location(origins, dirs, multiple_hits=True)
+    occ = np.zeros(shape, dtype=bool)
+    order = np.argsort(ray_idx, kind="stable")
+    ray_idx, hz = ray_idx[order], locs[order, 2]
+    bounds = np.searchsorted(ray_idx, np.arange(ox.size + 1))
+    for r in np.nonzero(np.diff(bounds))[0]:
+        h = np.sort(hz[bounds[r] : bounds[r + 1]])
+        if h.size < 2:
+            continue
+        below = np.searchsorted(h, zs)  # crossings below each node
+        occ.flat[r * shape[2] : (r + 1) * shape[2]] = (below % 2) == 1
+    return occ
+
+
+class InteriorGrid:
+    """Occupancy of a closed mesh's interior on a regular grid (:func:`interior_occupancy`)."""
+
+    def __init__(self, mesh, pitch: float = GRID_PITCH_M):
+        lo, hi = mesh.bounds
+        self.lo = lo - pitch
+        shape = np.ceil((hi - lo + 2 * pitch) / pitch).astype(int) + 1
+        self.pitch = pitch
+        self.occ = interior_occupancy(mesh, self.lo, pitch, shape)
+
+    def contains(self, pts: np.ndarray) -> np.ndarray:
+        ijk = np.round((pts - self.lo) / self.pitch).astype(int)
+        ok = np.all((ijk >= 0) & (ijk < np.array(self.occ.shape)), axis=1)
+        out = np.zeros(len(pts), dtype=bool)
+        i = ijk[ok]
+        out[ok] = self.occ[i[:, 0], i[:, 1], i[:, 2]]
+        return out
+
+
+@dataclass(frozen=True)
+class SignedDistance:
+    """Signed distance to a mesh on a regular grid (negative inside), trilinear between nodes.
+
+    Built from the interior occupancy (ray parity) by two Euclidean distance transforms;
+    a mesh that is not closed is treated as a shell one pitch thick."""
+
+    lo: np.ndarray  # (3,) world position of node (0, 0, 0)
+    pitch: float
+    values: np.ndarray  # (nx, ny, nz) metres
+    pad: float = 0.0  # the grid reaches at least this far beyond the mesh's bounds
+    #: (nx, ny, nz) distance from each node to the nearest node of a cell the mesh occupies
+    #: (interior or surface); what :meth:`lower_bound` reads.  None: ``values`` stand in
+    outer: np.ndarray | None = None
+
+    @classmethod
+    def from_mesh(cls, mesh, pitch: float = SDF_PITCH_M, pad: float = SDF_PAD_M) -> "SignedDistance":
+        return _sdf_cached(mesh_hash(mesh), mesh, float(pitch), float(pad))
+
+    @cached_property
+    def _strides(self) -> np.ndarray:
+        """Flat-index steps of the grid's three axes (C order)."""
+        _, ny, nz = self.values.shape
+        return np.array([ny * nz, nz, 1])
+
+    @cached_property
+    def _corners(self) -> np.ndarray:
+        """Flat-index offsets of a cell's 8 corners, in (a, b, e) order."""
+        sx, sy, sz = self._strides
+        return np.array([a * sx + b * sy + e * sz for a in (0, 1) for b in (0, 1) for e in (0, 1)])
+
+    def lower_bound(self, pts: np.ndarray) -> np.ndarray:
+        """(m,) a distance that the true distance from ``pts`` to the mesh is not below: at the
+        nearest node, the distance to the nearest occupied cell's node (:attr:`outer`), less
+        the distance to that node (distances are 1-Lipschitz) and :data:`SDF_ERROR_PITCHES`
+        pitches (a cell's half diagonal, 0.87, and slack for surface cells the samples
+        missed); in an occupied cell, the signed value (at most 0) less the same; off the grid,
+        the distance to the grid's box plus its padding (the mesh is inside the padding)."""
+        pts = np.asarray(pts, dtype=float)
+        g = np.rint((pts - self.lo) * (1.0 / self.pitch))
+        hi = np.array(self.values.shape) - 1
+        gc = np.clip(g, 0, hi)
+        dv = pts - (self.lo + gc * self.pitch)
+        node = tuple(gc.astype(int).T)
+        d = self.values[node]
+        if self.outer is not None:  # inside (an occupied cell): the signed values, at most 0
+            o = self.outer[node]
+            d = np.where(o > 0, o, np.minimum(d, 0.0))
+        lb = d - np.sqrt(np.einsum("ij,ij->i", dv, dv)) - SDF_ERROR_PITCHES * self.pitch
+        off = (g != gc).any(axis=1)
+        if off.any():
+            out = np.maximum(np.maximum(self.lo - pts[off], pts[off] - (self.lo + hi * self.pitch)), 0.0)
+            lb[off] = np.linalg.norm(out, axis=1) + self.pad
+        return lb
+
+    def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance (m,), gradient (m, 3)) at ``pts`` (m, 3); outside the grid the distance
+        grows with the distance to the grid's box (the gradient points away from it)."""
+        g = (np.asarray(pts, float) - self.lo) / self.pitch
+        hi = np.array(self.values.shape) - 1
+        gc = np.clip(g, 0, hi - 1e-9)
+        i0 = np.floor(gc).astype(int)
+        f = gc - i0
+        # the 8 corner values in one gather: c[:, a, b, e] = V[x0 + a, y0 + b, z0 + e]
+        c = self.values.ravel()[(i0 @ self._strides)[:, None] + self._corners].reshape(-1, 2, 2, 2)
+        fx, fy, fz = f[:, 0:1, None], f[:, 1], f[:, 2]
+        cx = c[:, 0] * (1 - fx) + c[:, 1] * fx  # (m, 2, 2) over (y, z)
+        cxy = cx[:, 0] * (1 - fy[:, None]) + cx[:, 1] * fy[:, None]  # (m, 2) over z
+        d = cxy[:, 0] * (1 - fz) + cxy[:, 1] * fz
+        # gradient of the trilinear interpolant
+        dx = (c[:, 1] - c[:, 0])  # (m, 2, 2)
+        dxy = dx[:, 0] * (1 - fy[:, None]) + dx[:, 1] * fy[:, None]
+        gx = dxy[:, 0] * (1 - fz) + dxy[:, 1] * fz
+        dy = cx[:, 1] - cx[:, 0]  # (m, 2) over z
+        gy = dy[:, 0] * (1 - fz) + dy[:, 1] * fz
+        gz = cxy[:, 1] - cxy[:, 0]
+        grad = np.stack([gx, gy, gz], axis=1) / self.pitch
+        out = g - gc  # grid units outside the box, per axis
+        far = np.linalg.norm(out, axis=1)
+        if np.any(far > 0):
+            m = far > 0
+            d[m] += far[m] * self.pitch
+            grad[m] = out[m] / far[m, None]
+        return d, grad
+
+
+_SDF_MEMO: dict = {}
+
+
+def _sdf_cached(key, mesh, pitch, pad) -> SignedDistance:
+    k = (key, pitch, pad)
+    if k not in _SDF_MEMO:
+        if len(_SDF_MEMO) > 16:
+            _SDF_MEMO.clear()
+        _SDF_MEMO[k] = _build_sdf(mesh, pitch, pad)
+    return _SDF_MEMO[k]
+
+
+def _build_sdf(mesh, pitch: float, pad: float) -> SignedDistance:
+    lo = np.asarray(mesh.bounds[0], float) - pad
+    hi = np.asarray(mesh.bounds[1], float) + pad
+    shape = np.ceil((hi - lo) / pitch).astype(int) + 1
+    import trimesh
+
+    # the cells the surface passes through (dense surface samples, fixed seed)
+    n = int(min(2_000_000, max(20_000, mesh.area / pitch**2 * 16)))
+    pts = trimesh.sample.sample_surface(mesh, n, seed=0)[0]
+    ijk = np.clip(np.round((pts - lo) / pitch).astype(int), 0, shape - 1)
+    surface = np.zeros(shape, dtype=bool)
+    surface[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+    inside = interior_occupancy(mesh, lo, pitch, shape) if mesh.is_watertight else None
+    if inside is None or not inside.any():
+        inside = surface  # a shell
+    out_d = ndimage.distance_transform_edt(~inside, sampling=pitch)
+    in_d = ndimage.distance_transform_edt(inside, sampling=pitch)
+    # node-to-node distances put the surface half a pitch from the cells on either side
+    values = np.where(inside, -(in_d - 0.5 * pitch), out_d - 0.5 * pitch)
+    # the certificate's distance: to the nearest cell the object occupies, surface cells
+    # included (a wall thinner than a pitch can leave no node inside by ray parity)
+    outer = ndimage.distance_transform_edt(~(inside | surface), sampling=pitch)
+    return SignedDistance(lo, pitch, values, pad, outer)

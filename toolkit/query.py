@@ -1,0 +1,372 @@
+"""One bimanual grasp query: Algorithm 1 with Algorithm 3's loop over the robot stages.
+
+:func:`run_query` is the task; the stages (:mod:`toolkit.stages`) judge candidates and never
+call one another.  The loop, in order:
+
+1. the contact stage makes the cloud, the approach axes and, per axis, the slices and the
+   triplets, and yields right/left pairs in force closure (for each of the sampler's passes);
+2. each pair is a candidate for IK; a hand whose IK fails is reported to the search, which then
+   skips that triplet and its neighbours (``search.ik_exclusion_radius_m``);
+3. an IK solution at which the fingertips cannot carry the weight is skipped and kept
+   (``search.screen_holding``, at most ``screen_max_skips`` times);
+4. the solution is planned; when no path is found, other IK solutions of the same contacts
+   are planned (``search.ik_alternatives`` per hand) before the search moves on;
+5. a planned grasp is executed, and its verdict ends the query (the lift is the test of the
+   planned grasp, not a filter on candidates);
+6. when the search ends without an execution, the skipped solutions are planned by the torque
+   they need, least first, and the first with a path is executed.
+
+The query is the only writer of the :class:`~toolkit.result.GraspResult`: its records, timings,
+counts and notes.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .contacts.search import SearchCounts, TripletExclusion
+from .objects import LoadedObject, load_object
+from .pipeline import FAIL_ORDER, Pipeline, resolve_pipeline, stages_upto
+from .result import GraspResult, SearchTrace, Timings
+from .robot.description import FINGERS, SIDES, RobotDescription, default_description
+from .stages.contacts import ContactStage
+
+COUNT_KEYS = ("slices_right", "slices_left", "triplets_right", "triplets_left", "pairs_tested", "fc_pairs", "ik_calls")
+
+
+def run_query(
+    obj: LoadedObject | str,
+    pipeline: Pipeline | None = None,
+    seed: int = 0,
+    stages: tuple[str, ...] | str = "contacts",
+    description: RobotDescription | None = None,
+    scale: float | None = None,
+    record: bool = False,
+    session=None,
+) -> GraspResult:
+    """One bimanual grasp query on ``obj`` (a LoadedObject, or a catalog name or file).
+
+    ``stages``: the deepest stage (``"contacts" | "ik" | "plan" | "execute"``) or the tuple of
+    stages; ``record``: render frames of the execution (``result.frames``); ``session``: a
+    :class:`~toolkit.stages.Session` to run the robot stages in (its world is kept for the next
+    query); without one, a session is made for this query and closed at its end."""
+    t_start = time.perf_counter()
+    pipeline = pipeline or resolve_pipeline()
+    stages = stages_upto(stages) if isinstance(stages, str) else tuple(stages)
+    description = description or default_description()
+    if isinstance(obj, str):
+        obj = load_object(obj, scale=scale, position=description.object_position)
+    q = _Query(obj, pipeline, seed, stages, description, record, session, t_start)
+    try:
+        q.search()
+    finally:
+        q.finish()
+    q.result.timings.total = (time.perf_counter() - t_start) * 1e3
+    return q.result
+
+
+class _Query:
+    """The state of one query's loop; every write to the result happens here."""
+
+    def __init__(self, obj: LoadedObject, pipeline: Pipeline, seed: int, stages: tuple[str, ...],
+                 description: RobotDescription, record: bool, session, t_start: float):
+        self.t_start = t_start  # the search's deadline counts from here
+        self.obj, self.pipeline, self.seed, self.stages = obj, pipeline, int(seed), stages
+        self.result = GraspResult.start(obj, seed, stages)
+        self.result.timings = Timings()
+        self.counts = dict.fromkeys(COUNT_KEYS, 0)
+        self.deepest = -1  # index into FAIL_ORDER of the deepest stage passed
+        self.goal = FAIL_ORDER.index(_last_fail_stage(stages))
+        self.search_cfg = pipeline.search
+        robot = len(stages) > 1
+        self.contacts = ContactStage(pipeline, description, obj.friction, robot)
+        self.mu = self.contacts.metric.mu  # the friction the planner assumes
+        self.session = None
+        self.own_session = False
+        self.ik = self.plan = self.execute = self.hold = None
+        self.stop = False  # a grasp was executed: its verdict ends the query
+        self.unheld = 0  # IK solutions the holding screen skipped
+        self.fallbacks: list = []  # (torque, order, candidate) of each skipped solution
+        self.exclusion: TripletExclusion | None = None
+        self.sc = SearchCounts()
+        self.frames: list = []  # of the execution, with record
+        if robot:
+            self._robot_stages(pipeline, stages)
+            if session is None:
+                from .stages.session import Session
+
+                session, self.own_session = Session(visuals=record), True
+            self.session = session.begin(obj, seed, record=record)
+
+    def _robot_stages(self, pipeline: Pipeline, stages: tuple[str, ...]) -> None:
+        from .stages.execute import ExecuteStage
+        from .stages.holding import HoldingScreen
+        from .stages.ik import IKStage
+        from .stages.plan import PlanStage
+
+        self.ik = IKStage(pipeline.build("ik"))
+        self.plan = PlanStage(pipeline.build("planner")) if "plan" in stages else None
+        if "execute" in stages:
+            controller = pipeline.build("controller")
+            self.execute = ExecuteStage(controller, self.mu)
+            if self.search_cfg.screen_holding:
+                self.hold = HoldingScreen(controller.finger_torque_limit_nm(), self.mu)
+
+    # ------------------------------------------------------------------ bookkeeping
+    def passed(self, stage: str) -> None:
+        self.deepest = max(self.deepest, FAIL_ORDER.index(stage))
+
+    def done(self) -> bool:
+        return self.deepest >= self.goal or self.stop
+
+    def report(self, grasp, axis, trace) -> None:
+        self.result.grasp, self.result.approach_axis, self.result.trace = grasp, axis, trace
+
+    # ------------------------------------------------------------------ Algorithm 1
+    def search(self) -> None:
+        res, timings, counts = self.result, self.result.timings, self.counts
+        ss = np.random.SeedSequence(self.seed)
+        rng_cloud, rng_sampler = (np.random.default_rng(s) for s in ss.spawn(2))
+        td: dict[str, float] = {}
+        cloud = self.contacts.cloud(self.obj, rng_cloud, td)
+        timings.cloud, timings.normals = td["cloud"], td["normals"]
+        res.n_points = len(cloud)
+        self.passed("cloud")
+        robot = self.session is not None
+        if robot:
+            self.exclusion = TripletExclusion(cloud.points, float(self.search_cfg.ik_exclusion_radius_m))
+
+        t = time.perf_counter()
+        ap = self.contacts.axes(cloud)
+        timings.approach = (time.perf_counter() - t) * 1e3
+        self.passed("approach")
+
+        sc = self.sc
+        deadline = self.t_start + self.search_cfg.time_budget_s
+        max_candidates = self.search_cfg.max_candidates
+        for i_pass, sampler in enumerate(self.contacts.passes):
+            n_candidates = 0  # each pass has the candidate budget
+            if i_pass and robot:
+                self.exclusion.new_pass()
+            for axis in ap.axes:
+                if res.approach_axis is None:
+                    res.approach_axis = axis
+                t = time.perf_counter()
+                sets = self.contacts.slices(cloud, axis, ap.origin)
+                timings.slicing += (time.perf_counter() - t) * 1e3
+                nonempty = {s: [x for x in sets[s].slices if len(x.indices) > 0] for s in sets}
+                counts["slices_right"] += len(nonempty["right"])
+                counts["slices_left"] += len(nonempty["left"])
+                if not nonempty["right"] or not nonempty["left"]:
+                    continue
+                self.passed("slicing")
+                r_dir = self.contacts.robot_direction(ap.origin, axis)
+                trip = self.contacts.triplets(cloud, sets, sampler, r_dir, rng_sampler)
+                s_before = sc.search_s
+                gen = self.contacts.candidates(cloud, trip, axis, sc, deadline, self.exclusion)
+                trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
+                if res.trace is None or res.grasp is None:
+                    res.trace = trace
+                for grasp in gen:
+                    self.passed("force_closure")
+                    if res.grasp is None or not robot:
+                        self.report(grasp, axis, trace)
+                    if not robot:
+                        break
+                    ok = self.try_candidate(grasp)
+                    n_candidates += 1
+                    if ok or self.stop:  # report the grasp that was executed, held or not
+                        self.report(grasp, axis, trace)
+                        break
+                    if n_candidates >= max_candidates:
+                        break
+                timings.triplets += (trip["right"].elapsed_s + trip["left"].elapsed_s) * 1e3
+                timings.grasp_search += (sc.search_s - s_before) * 1e3
+                nr, nl = trip["right"].n_triplets, trip["left"].n_triplets
+                counts["triplets_right"] += nr
+                counts["triplets_left"] += nl
+                if nr and nl:
+                    self.passed("triplets")
+                if self.done() or n_candidates >= max_candidates or time.perf_counter() > deadline:
+                    break
+            if self.done() or time.perf_counter() > deadline:
+                break
+        if robot and self.deepest < self.goal:
+            fallback = self.try_fallback()
+            if fallback is not None:
+                res.grasp, res.approach_axis = fallback, fallback.axis
+
+    def finish(self) -> None:
+        res = self.result
+        res.frames = self.frames
+        if self.own_session:
+            self.session.close()
+        self.counts["pairs_tested"], self.counts["fc_pairs"] = self.sc.pairs_tested, self.sc.fc_pairs
+        res.counts = self.counts
+        res.success = self.deepest >= self.goal
+        res.failed_stage = None if res.success else FAIL_ORDER[min(self.deepest + 1, len(FAIL_ORDER) - 1)]
+
+    # ------------------------------------------------------------------ Algorithm 3
+    def try_candidate(self, grasp) -> bool:
+        """IK, the holding screen, planning (and execution) of one force-closure pair."""
+        from .stages.outcome import Candidate
+
+        res, timings = self.result, self.result.timings
+        t = time.perf_counter()
+        out = self.ik.run(Candidate(grasp), self.session)
+        timings.ik += (time.perf_counter() - t) * 1e3
+        self.counts["ik_calls"] += out.side_solves
+        if out.failed_side is not None and out.failed_fresh:
+            k = SIDES.index(out.failed_side)
+            self.exclusion.add(out.failed_side, grasp.cloud_indices[3 * k : 3 * k + 3], grasp.points[3 * k : 3 * k + 3])
+        prev = res.ik
+        if out.ok or prev is None or (not prev["success"] and out.max_error_m < prev["max_error_m"]):
+            res.ik = self.ik_record(out)
+            if out.ok:
+                res.notes.pop("ik", None)
+            else:
+                res.notes["ik"] = out.reason
+        if not out.ok:
+            return False
+        self.passed("ik")
+        if self.plan is None:
+            return True
+        cand = Candidate(grasp).with_ik(out)
+        if self.skip_unheld(cand):
+            return False
+        return self.plan_candidate(cand)
+
+    def plan_candidate(self, cand, screen: bool = True) -> bool:
+        """Plan (and execute) the candidate's IK solution; when no path is found, the same
+        contacts' other IK solutions (another arm branch or hand shape may reach the pre-grasp
+        where the first folds the forearm onto the wrist) before the search moves on.  With
+        ``screen``, an alternative the fingertips cannot carry at is skipped and kept."""
+        ok = self.plan_and_execute(cand)
+        n_alt = self.search_cfg.ik_alternatives
+        if ok or self.stop or n_alt <= 0:
+            return ok
+        timings = self.result.timings
+        alts = self.ik.alternatives(cand, self.session, n_alt)
+        while True:
+            t = time.perf_counter()
+            alt = next(alts, None)
+            timings.ik += (time.perf_counter() - t) * 1e3
+            if alt is None:
+                return False
+            self.counts["ik_calls"] += alt.side_solves
+            other = cand.with_ik(alt)
+            if screen and self.skip_unheld(other):
+                continue
+            self.result.ik = self.ik_record(alt)
+            ok = self.plan_and_execute(other)
+            if ok or self.stop:
+                return ok
+
+    def plan_and_execute(self, cand) -> bool:
+        res, timings = self.result, self.result.timings
+        t = time.perf_counter()
+        mo = self.plan.run(cand, self.session)
+        timings.planning += (time.perf_counter() - t) * 1e3
+        if mo.ok or res.plan is None or not res.plan["success"]:
+            res.plan = self.plan_record(mo)
+            res.notes["planning"] = mo.reason or f"path of {len(mo.waypoints)} waypoints, {mo.path_length_rad:.2f} rad"
+        if not mo.ok:
+            return False
+        self.passed("planning")
+        if self.execute is None:
+            return True
+        return self.run_execution(cand.with_plan(mo))
+
+    def run_execution(self, cand) -> bool:
+        """Run the planned grasp in physics once; its verdict ends the search."""
+        res, timings = self.result, self.result.timings
+        t = time.perf_counter()
+        out = self.execute.run(cand, self.session)
+        timings.execution += (time.perf_counter() - t) * 1e3
+        ex = out.execution
+        self.stop = True
+        self.frames = list(ex.frames)
+        res.holding_torque_nm = out.holding_torque_nm
+        res.realtime_factor = float(ex.realtime_factor)
+        res.execution = {
+            "controller": self.execute.controller.strategy_name,
+            "lifted": bool(ex.lifted),
+            "lift_height_m": float(ex.lift_height_m),
+            "object_displacement_m": float(ex.object_displacement_m),
+            "held_s": float(ex.held_s),
+            "held": bool(ex.held),
+            "disturbance": None,
+        }
+        res.notes["execution"] = (
+            f"{ex.reason or ('held' if ex.lifted else 'dropped')}; grip {ex.grip_force_min_n:.1f}-{ex.grip_force_max_n:.1f} N, "
+            f"{ex.realtime_factor:.1f}x real time"
+        )
+        if out.ok:
+            self.passed("execution")
+        return out.ok
+
+    def skip_unheld(self, cand) -> bool:
+        """True (skip this candidate) when the holding screen refuses its IK solution, at most
+        ``search.screen_max_skips`` times; the skipped solutions are kept for :meth:`try_fallback`."""
+        if self.hold is None or self.unheld >= self.search_cfg.screen_max_skips:
+            return False
+        out = self.hold.run(cand, self.session)
+        if out.ok:
+            return False
+        self.unheld += 1
+        self.fallbacks.append((out.torque_nm, self.unheld, cand))
+        self.result.notes["holding"] = (
+            f"{self.unheld} IK solution(s) skipped: the fingertips cannot carry {self.obj.mass_kg:g} kg with "
+            f"{out.limit_nm:g} N m per finger joint (least needed {min(f[0] for f in self.fallbacks):.2f} N m)"
+        )
+        return True
+
+    def try_fallback(self):
+        """When the search ended without an execution and the holding screen skipped IK
+        solutions: plan them by the finger torque they need, least first, and execute the first
+        that has a path.  Returns its grasp (or, when none has a path, the one needing the least
+        torque), None when there was none."""
+        if self.stop or not self.fallbacks:
+            return None
+        kept, self.fallbacks = sorted(self.fallbacks, key=lambda f: f[:2]), []
+        for _, _, cand in kept:
+            self.result.ik = self.ik_record(cand.ik)
+            self.plan_candidate(cand, screen=False)
+            if self.stop:
+                return cand.grasp
+        cand = kept[0][2]
+        self.result.ik = self.ik_record(cand.ik)
+        return cand.grasp
+
+    # ------------------------------------------------------------------ records (JSON)
+    def plan_record(self, mo) -> dict:
+        return {
+            "planner": self.plan.planner.strategy_name,
+            "success": bool(mo.ok),
+            "joint_names": list(self.session.model.joint_names),
+            "waypoints": [[float(v) for v in w] for w in mo.waypoints],
+        }
+
+    def ik_record(self, out) -> dict:
+        from .robot.urdf import urdf_relative_path
+
+        m = self.session.model
+        return {
+            "solver": self.ik.solver.strategy_name,
+            "success": bool(out.ok),
+            "urdf": urdf_relative_path(),
+            "joint_names": list(m.joint_names),
+            "q": [float(v) for v in out.q],
+            "fingertip_links": {f"{s}_{f}": m.contact_links[s][f] for s in SIDES for f in FINGERS},
+            "max_error_m": float(out.max_error_m),
+            "iterations": int(out.iterations),
+        }
+
+
+def _last_fail_stage(stages: tuple[str, ...]) -> str:
+    return {"contacts": "force_closure", "ik": "ik", "plan": "planning", "execute": "execution"}[stages[-1]]
+
+
+__all__ = ["run_query"]
