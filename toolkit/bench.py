@@ -121,9 +121,8 @@ def bench_metric(n_grasps: int = 300, seed: int = 0) -> list[dict]:
     of a rugby-ball-sized ellipsoid, for 4, 8 and 16 cone edges.
 
     The gate is timed twice: over all drawn grasps one after another, and right after the
-    two hulls of each force-closure grasp.  The second is several times slower on these
-    machines (the hulls leave the caches cold: 28 against about 200 us with 8 edges); the
-    search's gates, between its hulls, sit in between (about 80 us on the pan)."""
+    two hulls of each force-closure grasp.  The second is the slower (the hulls leave the
+    caches cold); the search's gates, between its hulls, sit in between."""
     from scipy.spatial import ConvexHull, QhullError
 
     from .contacts.metric import hull_epsilon, primitive_wrenches, strict_force_closure

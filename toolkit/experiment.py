@@ -87,7 +87,7 @@ RAY_MISSING = "executor ray needs `pip install -e .[ray]` (ray is not installed)
 
 
 def ray_available() -> bool:
-    """Whether ray can be imported, found without importing it (that takes ~0.6 s)."""
+    """Whether ray can be imported, found without importing it (that is slow)."""
     import importlib.util
 
     try:

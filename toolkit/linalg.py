@@ -2,7 +2,7 @@
 and the damped least-squares step that the IK solvers and the palm-pose moves share.
 
 numpy's general routines pay a fixed overhead that dominates on the tiny arrays of these
-loops: ``np.cross`` costs 17-22 us on a (3, 18, 3) or (1, 3) array, the helpers here 5-11 us.
+loops (``np.cross`` on a (3, 18, 3) or (1, 3) array, say); the helpers here avoid most of it.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def pose_error(current: tuple[np.ndarray, np.ndarray], goal: tuple[np.ndarray, n
 
 def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """A^-1 b for a symmetric positive definite A (a damped normal matrix): LAPACK's Cholesky
-    solver, half the time of np.linalg.solve on 18 x 18; LU when A is not positive definite."""
+    solver (half the work of the LU of np.linalg.solve); LU when A is not positive definite."""
     _, x, info = _dposv(A, b)
     return x if info == 0 else np.linalg.solve(A, b)
 

@@ -207,7 +207,7 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
 
     from .cloud import open3d
 
-    open3d()  # the import (~0.7 s, once per process) is not the normals' time
+    open3d()  # the import (slow, once per process) is not the normals' time
     t0 = time.perf_counter()
     viewpoint = None
     ref = None

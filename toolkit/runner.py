@@ -200,8 +200,8 @@ def _worker_init(stages: tuple[str, ...] = ()) -> None:
 
 def warm_up(stages: tuple[str, ...] = ()) -> None:
     """Import and build once per process what every trial needs, outside trial timings: open3d
-    (~0.7 s) and the strategies; with a robot stage, also PyBullet, Pinocchio, the robot model
-    and its kinematics (~0.3 s), which the first trial of each worker would otherwise pay for."""
+    and the strategies; with a robot stage, also PyBullet, Pinocchio, the robot model and its
+    kinematics, which the first trial of each worker would otherwise pay for."""
     from . import strategies  # noqa: F401  (every strategy module)
     from .cloud import open3d
 
@@ -280,7 +280,7 @@ class ProcessExecutor(Executor):
         """The forkserver context of the workers, its server started if it is not running (it
         lives as long as this process). The server imports this module with one thread per
         OpenMP/BLAS pool (pools in every worker on few cores spin against each other) and warms up
-        for every stage (:func:`warm_up`, ~1.3 s): each worker forked from it starts warm, at
+        for every stage (:func:`warm_up`): each worker forked from it starts warm, at
         once. Returns at once: the server warms up while this process goes on (:func:`run` starts
         it before validating the experiment file), and the first worker waits for it."""
         import multiprocessing as mp

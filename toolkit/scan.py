@@ -42,11 +42,8 @@ Pipeline of :func:`synthetic_scan`
    With ``noise=False`` the result is an ideal pinhole depth camera: no noise and no
    dropout of any kind, and ``rng`` is not used.
 
-Speed (measured on the 2-core dev machine, 0.3 m object at ~1 m, one call, after import):
-5k-face sphere 35 ms at 320x240 and 45 ms at 640x480; 82k-face sphere ~0.5 s, most of it
-the OBJ export and PyBullet's OBJ parse.  The grazing test uses Embree (``embreex``) through
-trimesh when it is installed; without it a depth-gradient estimate is used instead, because
-trimesh's pure-numpy ray caster would take seconds.
+The grazing test uses Embree (``embreex``) through trimesh when it is installed; without it a
+depth-gradient estimate is used instead, because trimesh's pure-numpy ray caster is far slower.
 """
 
 from __future__ import annotations
@@ -179,7 +176,7 @@ def _check_viewpoint(mesh: trimesh.Trimesh, eye: np.ndarray, camera: CameraModel
         if inside:
             raise InputError(f"camera position {eye.round(4).tolist()} is inside the object")
     # Exact point-triangle distance, only for faces whose bounding sphere comes within near_m
-    # (no rtree build: that alone costs ~0.3 s on an 80k-face mesh).
+    # (no rtree build: that alone is slow on a large mesh).
     tris = mesh.triangles
     centre = tris.mean(axis=1)
     radius = np.linalg.norm(tris - centre[:, None, :], axis=2).max(axis=1)
@@ -282,8 +279,8 @@ def _incidence_cos(mesh, rows, cols, z, camera: CameraModel, proj_m, rot, viewpo
 
     ``method="rays"`` (default when Embree is available): one ray per pixel against the
     mesh, normal of the first face hit; a ray that misses counts as 90 deg.
-    ``method="depth"`` (fallback without Embree, where trimesh's pure-numpy ray caster needs
-    ~0.4 s per 3k rays): normal from central differences of the back-projected depth image;
+    ``method="depth"`` (fallback without Embree, where trimesh's pure-numpy ray caster is
+    slow): normal from central differences of the back-projected depth image;
     pixels with no object neighbour on an axis count as 90 deg, and so do depth jumps, as
     the mixed pixels at real sensors' occlusion edges do.
     """

@@ -63,7 +63,7 @@ class BBoxClosestToV(Strategy):
     """Axes of the minimum-volume oriented bounding box (open3d), smallest angle to v first.
 
     More stable than PCA on boxy objects, where two inertia axes nearly tie.  open3d's exact
-    box costs O(n^2) (10 s for 4000 points), so it is fitted to an evenly strided subsample
+    box costs O(n^2), too slow for a whole cloud, so it is fitted to an evenly strided subsample
     of ``max_points`` points (by index, so the answer rotates with the cloud)."""
 
     class Config(StrategyConfig):

@@ -8,7 +8,7 @@ component (``f = -n + mu * t_k``, pressing into the surface); torques are taken
 about ``torque_origin`` and divided by ``torque_scale_m``.
 
 Order of work per candidate: an exact strict force-closure gate (rank 6 and a
-strictly positive combination giving zero wrench, via NNLS, ~50 us); a cheap
+strictly positive combination giving zero wrench, via NNLS); a cheap
 upper bound of Q1 from the support function in fixed directions (rejects most
 grasps below the threshold without a hull); then the qhull hull.  The search
 (:func:`toolkit.contacts.search.candidate_grasps`) also screens along the nearest
@@ -79,7 +79,7 @@ def strict_force_closure(W: np.ndarray) -> bool:
     return bool(ev[0] > (GATE_RANK_REL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2)
 
 
-try:  # scipy's compiled solver without the public wrapper's argument checks (~7 us of 40)
+try:  # scipy's compiled solver without the public wrapper's argument checks (a fixed cost per call)
     from scipy.optimize._nnls import _nnls as _nnls_core
 
     def _nnls_residual(A: np.ndarray, b: np.ndarray, maxiter: int) -> float:
@@ -99,9 +99,8 @@ def hull_epsilon(W: np.ndarray) -> float:
     """Q1 from a qhull hull of W: min distance from the origin to a facet; 0 if the
     origin is outside or the hull is degenerate.
 
-    qhull runs first with ``Q0`` (no pre-merging: 2.8x faster on 48 cone wrenches, and equal to
-    the default options to 2e-16 on 582 random force-closure grasps); on a precision error it
-    is rerun with scipy's defaults."""
+    qhull runs first with ``Q0`` (no pre-merging: faster, and the same Q1 as the default options
+    to rounding); on a precision error it is rerun with scipy's defaults."""
     return hull_nearest_facets(W, 0)[0]
 
 
@@ -130,11 +129,10 @@ def weak_directions(
     threshold (Q1 is the least support over all directions).
 
     For each subset size in ``tops`` and each seed direction, the hull of that many wrenches
-    reaching farthest along the seed (16 of 48: a tenth of the cost of the full hull) lends its
-    facet normals, and the support
-    of all of W is measured along them.  Seeded with the nearest facets of the circumscribed
-    4-edge bound, this found such a direction for 100 of the 105 pan grasps whose hull was
-    below 0.03 after the bound had passed, in 0.37 ms against the hull's 3.5 ms."""
+    reaching farthest along the seed (16 of 48: far cheaper than the full hull) lends its
+    facet normals, and the support of all of W is measured along them.  Seeded with the nearest
+    facets of the circumscribed 4-edge bound, this finds such a direction for most grasps whose
+    bound passes but whose hull is below the threshold, at a fraction of the hull's cost."""
     reach = [-(W @ u0) for u0 in seeds]
     for top in tops:
         if len(W) <= top:
@@ -155,8 +153,7 @@ def _hull_equations(W: np.ndarray) -> np.ndarray | None:
     precision error; None when the hull is degenerate.
 
     The first try calls scipy's qhull wrapper without ConvexHull's triangulation, neighbour
-    lists and volume (only the equations are used): 3.1 instead of 3.6 ms on the pan's
-    48-wrench hulls, the same equations."""
+    lists and volume (only the equations are used, and they are the same): the hull costs less."""
     try:
         if _Qhull is None:  # pragma: no cover - other scipy versions
             return ConvexHull(W, qhull_options="Q0").equations

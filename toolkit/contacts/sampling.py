@@ -240,9 +240,8 @@ class _Common(StrategyConfig):
         1.0, ge=-1.0, le=1.0, description="thumb normal . finger normal at most this (1: no test; 0: >= 90 deg apart)"
     )
     # Default "toward": with the arms of this robot the wrist, and so the thumb, is on the robot's
-    # side of the object; measured on 44 trials (11 objects, analytic IK, cross_slice): force
-    # closure 100% either way, IK solved for 27.3% of them with "toward" against 6.8% with
-    # "away".  "away" is the paper's rule for its own robot (Fig. 4).
+    # side of the object, so IK reaches far more of these triplets (force closure is found either
+    # way).  "away" is the paper's rule for its own robot (Fig. 4).
     thumb_normals: Literal["away", "toward"] = Field(
         "toward", description="thumb points: normals towards the robot (default) or away from it (paper)"
     )
@@ -297,18 +296,16 @@ class CrossSliceSampler(_TripletSampler):
     class Config(_Common):
         name: Literal["cross_slice"] = "cross_slice"
         neighbours: int = Field(1, ge=0, description="finger points from slices within this many levels")
-        # Measured on 273 triplets of 6 catalog objects (analytic IK, collision-aware): IK
-        # succeeded for 49% of the triplets whose normals face out along the axis (n . a >
-        # 0.75), 28% for 0.43-0.75, 0-2% below 0.1.  The Allegro hand reaches the end cap of
-        # an object, pads pressing inward along the axis, far more often than its sides.
+        # The end caps first: the Allegro hand reaches the end cap of an object, pads pressing
+        # inward along the axis, far more often than its sides, and the more directly the normals
+        # face out along the axis, the more often.
         min_axial_normal: float = Field(
             0.4, ge=-1.0, le=1.0,
             description="every contact normal . the approach axis out of its end at least this (-1: no test)",
         )
-        # On the thin pan rim and mask shell no end-cap triplet is reachable.  Measured on 44
-        # catalog queries (11 objects x 4 seeds, stages up to IK, 50 candidates, the neighbours
-        # of failed triplets skipped): IK for 36 with 0.4 alone, 40 with 0.0 alone; with 5
-        # candidates (33 queries) 25 with 0.4 alone, 22 with 0.0 alone.  So 0.4 goes first.
+        # On a thin rim or shell (the pan, the mask) no end-cap triplet is reachable: the relaxed
+        # test admits the sides too.  0.4 goes first: the end caps are what the hand reaches most
+        # often, which counts most when the candidate budget is small.
         relaxed_min_axial_normal: float | None = Field(
             0.0, ge=-1.0, le=1.0,
             description="with robot stages: when no candidate of min_axial_normal's search was taken, the search runs "
@@ -319,25 +316,24 @@ class CrossSliceSampler(_TripletSampler):
             "(thumb_normals; the paper's rule) or along the approach axis: thumb normals out of the object's end, "
             "finger normals back into it (a pinch across a thin wall: thumb outside, fingers inside)"
         )
-        # On the pan and the mask (thin walls) the pinch solves IK where the end-cap and relaxed
-        # passes do not: measured with 50 candidates, seeds 0-3, the pinch alone solved the mask
-        # 4 of 4 and the pan 1 of 4 (thumb inside, fingers outside: 0 of 8).
+        # On thin walls (the pan, the mask) the pinch, thumb outside and fingers inside, reaches
+        # what the end-cap and relaxed passes do not (the reverse pinch, thumb inside, does not).
         pinch_pass: bool = Field(
             True, description="with robot stages: when no candidate of this sampler's own pass was taken, a pass "
             "with split: axis and no min_axial_normal test, before the relaxed one (convex solids have no finger "
             "points there: it costs them nothing)"
         )
-        # The pan's and the mask's ends: 0.93-1.02 points facing back per point facing out; the
-        # other catalog objects 0-0.38.  Their end-cap pass (0.4) solved none of those 8 queries.
+        # A thin wall's end shows both its faces, about one point facing back per point facing
+        # out; a solid end shows its outer face, few facing back.  0.6 lies between the two, and
+        # the end-cap pass does not reach a thin wall's end.
         thin_wall_ratio: float = Field(
             0.6, gt=0.0, description="with robot stages and pinch_pass: a hand whose slices hold this many points "
             "facing back into the object along the axis per point facing out of it (a thin wall) gets no end-cap "
             "triplets (min_axial_normal > 0): the search goes straight to the pinch pass"
         )
 
-        # Measured with the pan (the one object left unreachable): with 1 neighbour its rim gave
-        # IK for 1 of 4 queries, with 2 for 4 of 4 (the index and middle side by side need
-        # 3.5 cm along the rim, more than the +-1 cm of one neighbouring slice).
+        # 2: on a rim the index and middle side by side need 3.5 cm along it, more than the
+        # +-1 cm of one neighbouring slice.
         fallback_neighbours: int | None = Field(
             2, ge=0, description="with robot stages: the later passes (pinch, relaxed) draw finger points from this "
             "many levels around the thumb's (None: neighbours)",
@@ -376,9 +372,8 @@ class CrossSliceSampler(_TripletSampler):
 
     def fallbacks(self) -> list["CrossSliceSampler"]:
         """The samplers of the passes after this one's, in order: the pinch, then the relaxed
-        end-cap test.  Measured on the 8 queries (pan and mask, seeds 0-3) that
-        the end-cap pass leaves unsolved, 60 s budget: 5 solved in this order, 4 in the other
-        (it runs past the budget: 3 passes of 50 candidates take 65-79 s), 3 without the pinch."""
+        end-cap test.  The pinch goes first: on the thin walls the end-cap pass leaves unsolved it
+        is the likelier to succeed, and the passes together can outlast the query's time budget."""
         return [x for x in (self.pinch(), self.relaxed()) if x is not None]
 
     def pools(self, cloud, slices, level, r_dir):

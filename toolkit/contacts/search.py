@@ -116,20 +116,18 @@ def candidate_grasps(
     of every triplet's cone wrenches is computed once, so the upper bound of Q1 for all
     pairs of a level pair is one vectorised max/min; only pairs whose bound reaches the
     threshold get the exact gate, then the Q1 of circumscribed 4-edge cones (24 wrenches, an
-    upper bound at a fifth of the hull's cost), then a hull.  A hull below the threshold
+    upper bound far cheaper than the hull), then a hull.  A hull below the threshold
     (either kind) lends the screen the normals of its facets nearer the origin than the
     threshold: along such a normal the pair's Q1 is at most its
     wrenches' support, so a later pair that reaches no farther along one of them is rejected
-    without a hull (an object whose grasps share a weak direction, like the pan's, needs a few
-    hulls instead of a hundred; the grasps found are the same).  Before either hull, a pair is
+    without a hull (an object whose grasps share a weak direction, like the pan's, then needs
+    few hulls; the grasps found are the same).  Before either hull, a pair is
     also rejected when a weak direction is found for it (:func:`weak_directions`: the hull of its
     12 (then 16) wrenches reaching farthest along a seed lends facet normals, and along one of them no
     wrench reaches the threshold), seeded first by the learned normal it reaches least along,
     then by the bound's nearest facets (once a hull has been below the threshold: a first pair
-    that passes its bound is most often accepted).  On the pan this leaves 1.2 hulls and 5.3
-    bounds per query (means over 30 seeds) instead of 4.6 and 15.2, and the same grasps; a first
-    pair rejected by its bound (the pan's, 5 times in 6) costs no hull of 48 wrenches.  Other
-    metrics are evaluated pair by pair.
+    that passes its bound is most often accepted).  A first pair rejected by its bound costs no
+    hull of 48 wrenches.  Other metrics are evaluated pair by pair.
 
     ``exclude``, when given, is asked before each block for the triplets that can no longer be
     part of a grasp (their hand's IK failed): their pairs are skipped without a hull."""
@@ -150,7 +148,7 @@ def candidate_grasps(
         n_learned = 0
 
         # a 4-sided pyramid of half-width mu * sqrt(2) circumscribes the friction cone, so it holds
-        # every linearised cone: the Q1 of its 24 wrenches (a hull ~5x cheaper than of 48) bounds
+        # every linearised cone: the Q1 of its 24 wrenches (a hull far cheaper than of 48) bounds
         # the grasp's from above
         bound_cones = BOUND_CONES and screen.cone_edges > 4
 

@@ -198,7 +198,7 @@ def densify(waypoints: np.ndarray, displacement: Displacement, max_step_m: float
     than the chord says) the steps are sized by the displacement rate of the last piece
     measured, aiming at PROPORTIONAL_TARGET of the step, each measured and shortened in
     proportion while too long: about 0.95 of the step each, where halving the uniform
-    pieces gave 0.57 on the catalog's transit lines (40% fewer checks).  The waypoints are
+    pieces would leave most far shorter than the step (and cost more checks).  The waypoints are
     kept, exactly; the result starts at the first and ends at the last.  Raises
     ``ValueError`` when the displacement function returns a negative or non-finite value,
     or does not shrink with the joint motion."""

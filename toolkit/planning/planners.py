@@ -16,8 +16,8 @@ more iterations (default 0: the first solution).  Counting iterations instead of
 keeps the result reproducible for a seed.  Every OMPL planner's path is then shortcut
 (``simplify``), which recovers much of the length an optimal planner would.
 
-OMPL's RRT* is not registered: unidirectional, it found no path within 5 s on the toy
-18- and 36-joint wall problems that RRTConnect solves in ~20 ms.  The OMPL planners
+OMPL's RRT* is not registered: unidirectional, it is far too slow to find a first path in
+these 18- and 36-joint spaces, where RRTConnect's two trees meet quickly.  The OMPL planners
 first try the straight start -> goal line, then the lines through the problem's via points
 (``straight_line_first``).
 """
@@ -108,8 +108,8 @@ class RRTConnect(_OmplPlanner):
     """OMPL RRTConnect (the paper's planner): bidirectional RRT with greedy connection."""
 
     class Config(OmplConfig):
-        # 2 rad instead of OMPL's default (20% of the diagonal: 8.7 rad for two UR5 arms): on the
-        # 18 catalog plans (11 objects x 2 seeds), mean planning 627 -> 451 ms, p90 1553 -> 998 ms
+        # 2 rad instead of OMPL's default (20% of the diagonal: 8.7 rad for two UR5 arms): with the
+        # shorter range the grasp plans are found faster
         name: Literal["rrt_connect"] = "rrt_connect"
         range: float = Field(2.0, ge=0, description=RANGE_DOC)
 

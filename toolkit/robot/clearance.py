@@ -1,9 +1,9 @@
 """Clearance terms for collision-aware IK: the object's signed distance on a grid and the
 hand and wrist links as spheres.
 
-The IK stage used to find fingertip solutions that put the palm or a proximal phalanx
-inside the object and only then rejected them in PyBullet (92% of the catalog triplets
-failed that way).  With these terms the solvers push those links out while they put the
+Without them the solvers find fingertip solutions that put the palm or a proximal phalanx
+inside the object, which the IK stage's PyBullet check can only reject: most triplets would
+fail that way.  With these terms the solvers push those links out while they put the
 fingertips on the contacts: one residual row per sphere that comes closer than its
 clearance to the object (the distal phalanges, which touch, are exempt) or to the table.
 

@@ -7,8 +7,9 @@ Each configuration is described by features that do not change when the hand mov
 rigidly: the triangle of its three contacts and the pad normals, in the triangle's own
 frame.  A contact triplet is described the same way (pads facing into the surface), so
 the nearest configurations in a k-d tree are the hand shapes that can touch it; the
-palm pose that puts them there is a Kabsch fit.  This replaces a fixed grid of
-pre-shapes, which matched few of the catalog's triplets.
+palm pose that puts them there is a Kabsch fit.  A fixed grid of pre-shapes (which the
+analytic solver also tries) fits few triplets: the database offers hand shapes close
+to whatever triangle the contacts form.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ NORMAL_WEIGHT_M = 0.03  # metres of feature distance per unit of pad-normal diff
 D_MIN_M = 0.02  # fingertip contacts closer than this are not a precision grasp
 D_MIN_INDEX_MIDDLE_M = 0.035  # index and middle side by side touch below this
 #: k-d tree queries are approximate: each neighbour returned is within (1 + this) of the true
-#: k-th nearest distance (0.5: 99% the same 16 neighbours on 200 queries, in half the time)
+#: k-th nearest distance (0.5: nearly always the neighbours of an exact query, at less cost)
 QUERY_EPS = 0.5
 
 
@@ -72,7 +73,7 @@ class HandDatabase:
 
 @lru_cache(maxsize=4)
 def hand_database(urdf: str, side: str, seed: int = 0) -> HandDatabase:
-    """The database of ``side`` (built once per process, about 0.3 s)."""
+    """The database of ``side`` (built once per process)."""
     from scipy.spatial import cKDTree
 
     from .kinematics import load_kinematics

@@ -80,7 +80,7 @@ class SideProblem:
         M = np.array([oMf[f].homogeneous for f in self.fids])  # (3, 4, 4)
         Z = M[:, :3, 2]
         # pad error z - d: zero only when the pad faces into the surface (z x d would also
-        # vanish with the pad facing out, a spurious minimum the solvers fell into)
+        # vanish with the pad facing out, a spurious minimum the solvers would fall into)
         r = np.empty(18)
         r[:9] = (M[:, :3, 3] - self.targets.points).ravel()
         r[9:] = (self.w_ori * (Z - self.inward)).ravel()
@@ -373,8 +373,8 @@ class AnalyticPalmLM(_Solver):
         arm_solutions: int = Field(2, ge=1, le=8, description="analytic arm solutions tried per palm pose, nearest home first")
         arm_precheck: Literal["always", "after_first", "never"] = Field(
             "after_first",
-            description="skip analytic arm solutions that fold onto themselves before LM (a PyBullet self-collision query, "
-            "0.3 ms, per start): for every start, for all but a side's first (most often the answer; the stage's "
+            description="skip analytic arm solutions that fold onto themselves before LM (a PyBullet self-collision query "
+            "per start): for every start, for all but a side's first (most often the answer; the stage's "
             "check of the candidate catches a folded one, and it is not counted in max_restarts), or never",
         )
         max_restarts: int = Field(16, ge=1, description="starts per side")
@@ -472,7 +472,7 @@ def kabsch_batch(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     By Horn's quaternion method (the best proper rotation, as the SVD with its determinant
     correction gives): one batched 4 x 4 symmetric eigenproblem and two constant linear maps,
-    a third faster than the batched SVD on the ~34 sets of an IK query."""
+    cheaper than the batched SVD on the ~34 sets of an IK query."""
     ca, cb = A.mean(axis=1), b.mean(axis=0)
     H = np.matmul((A - ca[:, None]).transpose(0, 2, 1), b - cb)  # (m, 3, 3)
     q = np.linalg.eigh((H.reshape(-1, 9) @ _HORN_N).reshape(-1, 4, 4))[1][:, :, 3]  # (m, 4)

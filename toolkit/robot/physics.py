@@ -51,7 +51,7 @@ is replaced by ``finger_joint_damping`` (Bullet applies damping explicitly, and 
 kg m^2 that explodes), and finger links get at least ``finger_link_inertia_kgm2`` (the reflected
 inertia of the geared motors).  The constraint solver needs many iterations
 (``solver_iterations``) for six fingertips squeezing a heavy body between two arms; a 1/120 s
-step keeps that within twice real time.
+step, twice Bullet's default 1/240 s, halves their cost per simulated second.
 
 After the call the World holds the robot at its final measured configuration (``set_q``), the
 static object back in place for collision queries, and the dynamic body where the execution

@@ -24,7 +24,7 @@ the object clear without PyBullet: each link's bounding sphere against the suppo
 (``SignedDistance.lower_bound``: at the nearest node, the distance to the nearest cell the object
 occupies, surface cells included, less the node's distance and 1.5 pitches).  Only what is not
 certified goes to the exact queries, so the answer is theirs (``tests/test_world.py`` compares
-them on 800 configurations; 16.5k on the 11 catalog objects agreed).  With ``pairs`` (e.g.
+them on 800 configurations).  With ``pairs`` (e.g.
 ``moving_pairs`` of the arm joints) it checks only the self pairs those joints move.
 
 Distances are signed (negative = penetration depth), metres.  A pair is reported when its
@@ -103,7 +103,7 @@ class World:
     """One PyBullet DIRECT session with the robot (fixed base), optionally an object and a support.
 
     ``World(model=None, visuals=False)``: ``visuals=True`` loads the visual meshes (needed only for
-    :meth:`render`; it makes loading ~10x slower).  Use as a context manager or call
+    :meth:`render`; it makes loading much slower).  Use as a context manager or call
     :meth:`close` (idempotent).
     """
 
@@ -330,7 +330,7 @@ class World:
     # ------------------------------------------------------------------------------ state
     def _set_q_raw(self, q) -> None:
         """Write ``q`` into PyBullet, unless it holds ``q`` already (the IK check asks for the
-        contact points, then the collisions, of one q; a write costs 30 us whatever it changes).
+        contact points, then the collisions, of one q; a write costs the same whatever it changes).
         After :meth:`forget_q` (physics steps move the joints) it always writes."""
         q = np.array(q, dtype=float)
         if self._written is not None and np.array_equal(q, self._written):
@@ -546,7 +546,7 @@ class World:
         ``pairs``: only these indices into :attr:`self_pairs` (default: all)."""
         centre = self._link_centres()
         thr, lim = self._pair_limits(float(margin))
-        # squared centre distances of the pairs from the Gram matrix (60 links: a few us)
+        # squared centre distances of the pairs from the Gram matrix (one product over the 60 links)
         g = centre @ centre.T
         sq = g.diagonal()
         if pairs is None:

@@ -3,7 +3,7 @@ kinematics every stage writes into, and the caches of the object and of the quer
 
 A :class:`Session` is passed to every stage explicitly.  It can serve many queries in turn
 (:func:`toolkit.query.run_query` with ``session=``): building the world (the robot URDF, the
-object's concave mesh and interior grid) costs 80-140 ms, so queries on the same object reuse
+object's concave mesh and interior grid) takes time, so queries on the same object reuse
 it.  Queries only set configurations and read collisions; an execution restores what it
 changes.  ``close()`` it (or use it as a context manager) when done.
 """
@@ -42,7 +42,7 @@ class QueryState:
 class Session:
     """The PyBullet world, the robot's kinematics and the query's caches (module docstring).
 
-    ``visuals``: load the robot's visual meshes (needed only to render; ~10x slower to build)."""
+    ``visuals``: load the robot's visual meshes (needed only to render; much slower to build)."""
 
     def __init__(self, *, visuals: bool = False, model: RobotModel | None = None):
         self.model = model or load_robot_model()
