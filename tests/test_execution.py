@@ -395,6 +395,38 @@ def test_a_grasp_too_heavy_for_the_fingers_is_executed_last_and_not_lifted(plann
     assert out.plan["success"] and np.allclose(out.plan["waypoints"][-1], out.ik["q"])
 
 
+@pytest.mark.parametrize("name", CONTROLLER.names())
+def test_every_controller_executes_a_planned_grasp_reproducibly(world, planned, name):
+    """The controllers' conformance: a typed result whose verdict, failure kind and reason agree,
+    the grip the controller plans, the same outcome for the same inputs (within 1 mm), a torque limit for the
+    holding screen, and the World left as the collision checker it was."""
+    from toolkit.robot.grip import plan_grip
+
+    obj, res = planned
+    q = np.array(res.ik["q"])
+    path = approach_path(world, q)
+    static_pose = p.getBasePositionAndOrientation(world.object_id, physicsClientId=world.client)
+    runs = [execute(world, path, mass_kg=obj.mass_kg, controller=name, hold_s=0.3) for _ in range(2)]
+    for out in runs:
+        assert isinstance(out, ExecutionResult)
+        assert out.lifted == (out.failure is None) == (out.reason == "")
+        assert out.held <= out.lifted or out.failure in (Failure.NOT_RAISED, Failure.ON_SUPPORT, Failure.PALMS_CANNOT_LIFT)
+        assert set(out.phases) >= {"settle", "approach", "grip", "lift"}
+        assert p.getBasePositionAndOrientation(world.object_id, physicsClientId=world.client) == static_pose
+        assert p.getPhysicsEngineParameters(physicsClientId=world.client)["gravityAccelerationZ"] == 0.0
+    a, b = runs  # the same verdict; Bullet's contact caches leave micrometres between two runs
+    assert (a.lifted, a.failure, a.grip) == (b.lifted, b.failure, b.grip)
+    assert abs(a.lift_height_m - b.lift_height_m) < 1e-3 and abs(a.object_displacement_m - b.object_displacement_m) < 1e-3
+    controller = CONTROLLER.build(name)
+    limit = controller.finger_torque_limit_nm()
+    assert 0 < limit <= 15.0  # within the URDF's finger effort
+    grip = plan_grip(_joints(world), controller.grip_params(0.4), q, world.object_mesh,
+                     np.asarray(world.object_mesh.center_mass), obj.mass_kg, np.full(world.model.n, 5.0))
+    assert a.grip == grip.mode and np.all(grip.force_limit <= max(limit, 5.0) + 1e-9)
+    expected = {"balanced_grip": "balanced", "equal_grip": "equal"}.get(name)  # the rugby ball's LP is feasible
+    assert expected is None or grip.mode == expected
+
+
 @pytest.mark.slow
 @pytest.mark.ci
 def test_planned_grasp_lifts_and_holds(world, planned):

@@ -101,10 +101,18 @@ BASE = {"name": "bad", "objects": ["rugbyball"], "trials": 2, "stages": "contact
         ({"executor": {"name": "ray", "address": "10.0.0.1"}}, ["bad.yaml:executor.address", "local, auto, HOST:PORT"]),
         ({"grid": {"metric.mu": [0.3]}}, ["bad.yaml:grid.metric.mu", "pipeline.<block>.<parameter>"]),
         ({"grid": {"pipeline.metric.mu": [0.3, "x"]}}, ["bad.yaml:grid[mu=x].metric.mu"]),
+        ({"stages": "execute", "variants": [{"name": "a", "controller": {"name": "pid"}}]},
+         ["bad.yaml:variants[0].controller", "'pid'", "balanced_grip", "equal_grip"]),
+        ({"stages": "execute", "pipeline": {"controller": {"lfit_m": 0.1}}},
+         ["bad.yaml:pipeline.controller.lfit_m", "unknown key", "lift_m"]),
+        ({"pipeline": {"execution": {"lift_m": 0.1}}}, ["bad.yaml:pipeline.execution", "controller:", "search.screen_holding"]),
+        ({"objects": [{"path": "rugbyball", "friction": 2.0}]}, ["bad.yaml:objects[0].friction", "1.5"]),
+        ({"objects": [{"path": "rugbyball", "mass": -1}]}, ["bad.yaml:objects[0].mass", "greater than 0"]),
     ],
     ids=["unknown-key", "unknown-ik", "unknown-sampler", "wrong-type", "wrong-param-type", "out-of-range",
          "missing-object-file", "object-unknown-key", "duplicate-variant", "variant-unknown-block", "stage-unknown",
-         "planner-unknown", "unknown-executor", "address-not-ray", "address-format", "grid-key", "grid-value"],
+         "planner-unknown", "unknown-executor", "address-not-ray", "address-format", "grid-key", "grid-value",
+         "controller-unknown", "controller-unknown-key", "execution-block-moved", "friction-too-high", "mass-negative"],
 )
 def test_validate_rejects_with_one_line_naming_the_key(tmp_path, patch, needles):
     exp = write(tmp_path / "bad.yaml", {**BASE, **patch})
@@ -236,6 +244,23 @@ def test_trial_seeds_are_shared_by_variants_and_stable(tmp_path):
     assert exp2.trial_seed("wheel", 1) == exp.trial_seed("wheel", 1)
     ss = np.random.SeedSequence(7, spawn_key=(__import__("zlib").crc32(b"wheel"), 1))
     assert exp.trial_seed("wheel", 1) == int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def test_objects_carry_their_mass_and_friction_and_keep_their_seeds(tmp_path):
+    """An ablation over the true friction: the same object listed with two frictions gets two
+    labels, the same trial seeds as the plain object, and loads with each friction and mass."""
+    from toolkit.experiment import build_experiment
+
+    raw = {**GOLDEN, "objects": ["rugbyball", {"path": "rugbyball", "friction": 0.3},
+                                 {"path": "rugbyball", "friction": 0.6, "mass": 2.0}]}
+    exp = build_experiment(raw, tmp_path / "f.yaml")
+    assert [o.label for o in exp.objects] == ["rugbyball", "rugbyball[mu=0.3]", "rugbyball[m=2,mu=0.6]"]
+    assert len({exp.trial_seed(o, 1) for o in exp.objects}) == 1
+    plain, low, heavy = (o.load() for o in exp.objects)
+    assert (plain.friction, plain.mass_kg) == (0.4, 0.44)
+    assert (low.friction, low.mass_kg) == (0.3, 0.44) and (heavy.friction, heavy.mass_kg) == (0.6, 2.0)
+    resolved = exp.resolved()["objects"]
+    assert resolved[2]["friction"] == 0.6 and resolved[2]["mass"] == 2.0 and "friction" not in resolved[0]
 
 
 # ----------------------------------------------------------------------------- golden run

@@ -15,9 +15,10 @@ from toolkit.robot.targets import random_side_target
 from toolkit.robot.urdf import load_robot_model
 from toolkit.robot.world import World
 
-# solvers that need seconds per target get fewer targets (they are the baselines)
+# solvers that need seconds per target get fewer targets (they are the baselines); the paper's
+# Jacobian transpose solves one of its two (4 of the 6 with its default budget)
 N_TARGETS = {"transpose": 2, "pybullet": 3}
-MIN_SUCCESS = {"transpose": 0.0, "pybullet": 0.5}
+MIN_SUCCESS = {"transpose": 0.5, "pybullet": 0.5}
 
 
 @pytest.fixture(scope="module")

@@ -13,11 +13,14 @@ import pytest
 from toolkit.errors import ConfigError, InputError
 from toolkit.planning import PlanProblem, PlanResult, densify, interpolate, path_length, recheck
 from toolkit.planning.path import bisection_order, lerp, segment_is_valid
+from toolkit.planning.planners import OmplConfig
 from toolkit.strategies import PLANNER
 
 N = 6
 LO, HI = -np.pi * np.ones(N), np.pi * np.ones(N)
-OMPL_PLANNERS = ["aorrtc", "bit_star", "prm", "rrt_connect"]
+#: every registered planner, and those that run an OMPL search (their config has OMPL's keys)
+ALL_PLANNERS = PLANNER.names()
+OMPL_PLANNERS = [n for n in ALL_PLANNERS if issubclass(PLANNER.get(n).Config, OmplConfig)]
 M_PER_RAD = 0.5  # the toy robot: no link moves more than 0.5 m per radian of any joint
 
 
@@ -176,7 +179,7 @@ def test_interpolate_succeeds_on_a_free_line():
 # ---------------------------------------------------------------- start and goal
 
 
-@pytest.mark.parametrize("name", OMPL_PLANNERS + ["interpolate"])
+@pytest.mark.parametrize("name", ALL_PLANNERS)
 def test_start_or_goal_in_collision(name):
     planner = PLANNER.build(name)
     r = planner.plan(PlanProblem(vec(0.0), GOAL, LO, HI, wall_free))
@@ -194,7 +197,7 @@ def test_start_outside_the_limits():
     assert r.n_checks == 0
 
 
-@pytest.mark.parametrize("name", OMPL_PLANNERS + ["interpolate"])
+@pytest.mark.parametrize("name", ALL_PLANNERS)
 def test_start_equals_goal(name):
     r = PLANNER.build(name).plan(PlanProblem(START, START.copy(), LO, HI, wall_free))
     assert r.success and r.waypoints.shape == (1, N)
@@ -267,7 +270,7 @@ def test_time_limit_on_an_impossible_problem(name):
     assert all(enclosed_goal_free(q) for q in r.waypoints)  # a partial path is still a valid one
 
 
-@pytest.mark.parametrize("name", OMPL_PLANNERS + ["interpolate"])
+@pytest.mark.parametrize("name", ALL_PLANNERS)
 def test_callback_errors_become_results(name):
     def broken(q):
         if abs(q[0]) < 0.9:
@@ -440,14 +443,14 @@ def test_problem_validation():
 
 def test_registry_lists_the_planners():
     names = PLANNER.names()
-    for name in OMPL_PLANNERS + ["interpolate"]:
-        assert name in names
+    assert {"aorrtc", "bit_star", "interpolate", "prm", "rrt_connect"} <= set(names)
+    assert set(OMPL_PLANNERS) >= {"aorrtc", "bit_star", "prm", "rrt_connect"} and "interpolate" not in OMPL_PLANNERS
     described = {name: params for name, _, params in PLANNER.describe()}
     assert described["rrt_connect"]["time_limit_s"] == 5.0
     assert described["rrt_connect"]["simplify"] is True
 
 
-@pytest.mark.parametrize("name", OMPL_PLANNERS + ["interpolate"])
+@pytest.mark.parametrize("name", ALL_PLANNERS)
 def test_unknown_or_bad_config_rejected(name):
     with pytest.raises(ConfigError, match="unknown key"):
         PLANNER.build({"name": name, "no_such_param": 1})
