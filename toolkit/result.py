@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from .catalog import DEFAULT_FRICTION, DEFAULT_MASS_KG
 from .contacts.types import Grasp
 from .objects import LoadedObject
 from .robot.description import FINGERS, SIDES
@@ -56,8 +57,8 @@ class GraspResult:
     pose: np.ndarray
     seed: int
     stages: tuple[str, ...]
-    mass_kg: float = 1.0
-    friction: float = 0.4
+    mass_kg: float = DEFAULT_MASS_KG
+    friction: float = DEFAULT_FRICTION
     model: str = "mesh"  # the collision and physics model: "mesh", or "none" for a cloud without one
     n_points: int = 0
     success: bool = False
