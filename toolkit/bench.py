@@ -518,3 +518,109 @@ d["overhead_pct"] = o.overhead_pct
 d["own_overhead_pct"] = o.own_overhead_pct
 open(sys.argv[2], "w").write(json.dumps(d))
 """
+
+
+# ------------------------------------------------------------------------------------ end to end
+#: the stage columns of ``bench e2e``: (column, the Timings fields it sums)
+E2E_STAGES = (
+    ("cloud", ("cloud", "normals")), ("approach", ("approach", "slicing")), ("search", ("triplets", "grasp_search")),
+    ("ik", ("ik",)), ("planning", ("planning",)),
+)
+E2E_TAILS = ("search", "ik", "planning")  # the stages whose p90 a summary row reports
+
+
+def bench_e2e(objects: str = "all", generated: int = 30, gen_seed: int = 0, seeds: int = 2, stage: str = "plan",
+              cold: int = 2, per: str = "set") -> list[dict]:
+    """Per query end to end, as a user meets it: every stage's wall time with every failed
+    candidate, on the catalog and on ``generated`` shapes of :mod:`toolkit.generated` (seed
+    ``gen_seed``), ``seeds`` queries each, up to ``stage``.
+
+    Warm: one process, one session, each object's world built before its first query (the
+    object's set-up is not a query's). ``total`` is the query's time up to planning (the
+    execution, when run, is apart). Cold: for the first ``cold`` objects of each set, seed 0,
+    a fresh ``toolkit grasp`` process; ``startup_ms`` is its wall time less the query's own.
+    ``per``: ``set`` (one row per set, and ``all``), ``object`` or ``query``.
+
+    Row figures: the funnel (queries, force closure, IK solved, planned), median / p90 / max of
+    ``total`` and of each stage (``E2E_STAGES``), the IK calls per query and the time per IK
+    call (the IK stage's time over its calls, queries with at least one)."""
+    import json
+    import subprocess
+    import sys
+
+    from .catalog import catalog_names
+    from .generated import generated_set
+    from .objects import load_object
+    from .pipeline import resolve_pipeline, stages_upto
+    from .query import run_query
+    from .stages import Session
+
+    st = stages_upto(stage)
+    if per not in ("set", "object", "query"):
+        raise ConfigError(f"--per: expected set, object or query, got {per!r}")
+    names = [] if objects == "none" else catalog_names() if objects == "all" else [s.strip() for s in objects.split(",") if s.strip()]
+    sets = [("catalog", n) for n in names] + [("generated", g.name) for g in (generated_set(generated, gen_seed) if generated else [])]
+    pipe = resolve_pipeline()
+    queries: list[dict] = []
+    with Session() as session:
+        run_query("rugbyball", pipe, seed=10**6, stages=st, session=session)  # process warm-up, not measured
+        for set_name, name in sets:
+            obj = load_object(name)
+            session.begin(obj)  # the object's world and grids: set-up, not a query
+            for seed in range(seeds):
+                r = run_query(obj, pipe, seed=seed, stages=st, session=session)
+                queries.append(_e2e_row(set_name, name, r))
+    startup: dict[str, list[float]] = {}  # set, object and "all" -> cold start-up times, ms
+    for set_name in ("catalog", "generated"):
+        for _, name in [s for s in sets if s[0] == set_name][:cold]:
+            t0 = time.perf_counter()
+            p = subprocess.run([sys.executable, "-m", "toolkit", "grasp", name, "--stages", stage, "--json"],
+                               capture_output=True, text=True)
+            wall = (time.perf_counter() - t0) * 1e3
+            if p.returncode not in (0, 1):
+                raise RuntimeError(f"cold query of {name} exited {p.returncode}: {p.stderr.strip()[-500:]}")
+            ms = wall - json.loads(p.stdout)["timings_ms"]["total"]
+            for label in (set_name, name, "all"):
+                startup.setdefault(label, []).append(ms)
+    if per == "query":
+        return queries
+    groups: dict[str, list[dict]] = {}
+    for q in queries:
+        groups.setdefault(q["set"] if per == "set" else q["object"], []).append(q)
+    if per == "set" and len(groups) > 1:
+        groups["all"] = queries
+    return [_e2e_summary(label, qs, startup.get(label, [])) for label, qs in groups.items()]
+
+
+def _e2e_row(set_name: str, name: str, r) -> dict:
+    t = r.timings
+    row = {"set": set_name, "object": name, "seed": r.seed, "failed": r.failed_stage or "-",
+           "fc": r.grasp is not None, "ik_ok": bool(r.ik and r.ik["success"]), "planned": bool(r.plan and r.plan["success"]),
+           "total_ms": float(t.total - t.execution)}
+    for col, fields_ in E2E_STAGES:
+        row[f"{col}_ms"] = float(sum(getattr(t, f) for f in fields_))
+    row["ik_calls"] = int(r.counts.get("ik_calls", 0))
+    return row
+
+
+def _e2e_summary(label: str, qs: list[dict], startup_ms: list[float]) -> dict:
+    def stats(key: str, rows=qs) -> tuple[float, float, float]:
+        v = np.array([q[key] for q in rows], float)
+        if not len(v):
+            return (float("nan"),) * 3
+        return float(np.median(v)), float(np.percentile(v, 90)), float(v.max())
+
+    out = {"set": label, "queries": len(qs), "fc": sum(q["fc"] for q in qs), "ik": sum(q["ik_ok"] for q in qs),
+           "planned": sum(q["planned"] for q in qs)}
+    med, p90, mx = stats("total_ms")
+    out.update(total_med_ms=med, total_p90_ms=p90, total_max_ms=mx)
+    for col, _ in E2E_STAGES:
+        med, p90, _ = stats(f"{col}_ms")
+        out[f"{col}_med_ms"] = med
+        if col in E2E_TAILS:
+            out[f"{col}_p90_ms"] = p90
+    calls = [q for q in qs if q["ik_calls"]]
+    out["ik_calls_med"] = float(np.median([q["ik_calls"] for q in qs])) if qs else float("nan")
+    out["ms_per_ik_call_med"] = float(np.median([q["ik_ms"] / q["ik_calls"] for q in calls])) if calls else float("nan")
+    out["cold_startup_ms"] = float(np.median(startup_ms)) if startup_ms else float("nan")
+    return out

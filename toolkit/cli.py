@@ -316,6 +316,31 @@ def bench_plan(
     _emit(rows, as_json, f"plan stage, {what} ({seeds} seeds per object{', executed' if execute else ''})")
 
 
+@bench_app.command("e2e")
+def bench_e2e(
+    objects: str = typer.Option("all", help="catalog names, comma separated, 'all' or 'none'"),
+    generated: int = typer.Option(30, min=0, help="shapes of the generated set (toolkit.generated)"),
+    gen_seed: int = typer.Option(0, "--gen-seed", min=0, help="seed of the generated set"),
+    seeds: int = typer.Option(2, min=1, help="queries per object"),
+    stages: str = typer.Option("plan", "--stages", help="run up to and including: contacts|ik|plan|execute"),
+    cold: int = typer.Option(2, min=0, help="cold queries (a fresh toolkit grasp process) per set"),
+    per: str = typer.Option("set", "--per", help="one row per set, object or query"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Per query end to end, warm and cold, every failed candidate included, on the catalog and on
+    generated objects nobody tuned for: the funnel and each stage's median / p90 / max."""
+    from .bench import bench_e2e as run
+    from .errors import ToolkitError
+
+    with stdout_to_stderr(as_json):
+        try:
+            rows = run(objects, generated, gen_seed, seeds, stages, cold, per)
+        except ToolkitError as e:
+            _fail(str(e))
+    _emit(rows, as_json, f"end to end up to {stages}, per {per} ({seeds} seeds per object; generated set seed {gen_seed}; "
+          "total: up to planning, ms; cold_startup: a fresh process's wall time less its query's)")
+
+
 @bench_app.command("ik")
 def bench_ik(
     solvers: str = typer.Option("transpose,dls,lm,pybullet,analytic", help="IK solvers, comma separated"),

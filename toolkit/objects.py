@@ -124,7 +124,8 @@ def load_object(
     mass_kg: float | None = None,
     friction: float | None = None,
 ) -> LoadedObject:
-    """Resolve a catalog name or a file path and place the object in the world.
+    """Resolve a catalog name, a file path or a generated shape's name (``gen0-07-box``,
+    :mod:`toolkit.generated`) and place the object in the world.
 
     The object's bounding-box centre goes to ``position`` (default: the robot
     description's workspace point); orientation as in the file (or the catalog's).
@@ -160,7 +161,24 @@ def load_object(
         return LoadedObject(e.name, ref, s, pose, mesh, None, None,
                             float(e.mass_kg if mass_kg is None else mass_kg), float(e.friction if friction is None else friction))
     if not path.exists():
-        raise InputError(f"{ref}: no such file, and not a catalog object (known: {', '.join(catalog_names())})")
+        from .generated import generated_shape, parse_name
+
+        gen = parse_name(ref)
+        if gen is not None:  # a shape of the generated benchmark set, made again from its name
+            shape = generated_shape(*gen)
+            mesh = shape.mesh
+            if scale is not None:
+                mesh.apply_scale(scale)
+            mesh.apply_translation(np.asarray(position, float))
+            pose = np.eye(4)
+            pose[:3, 3] = np.asarray(position, float)
+            return LoadedObject(shape.name, ref, float(scale or 1.0), pose, mesh, None, None,
+                                DEFAULT_MASS_KG if mass_kg is None else float(mass_kg),
+                                DEFAULT_FRICTION if friction is None else float(friction))
+        raise InputError(
+            f"{ref}: no such file, not a catalog object (known: {', '.join(catalog_names())}) and not a generated "
+            "shape (gen<seed>-<k>-<kind>, as toolkit bench e2e names them)"
+        )
     if path.is_dir():
         raise InputError(f"{ref}: is a directory, expected a mesh or point-cloud file")
     suf = path.suffix.lower()
