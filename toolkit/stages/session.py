@@ -76,8 +76,9 @@ class Session:
             self._ik_world = IKWorld.create(w, self.model, self.kin)
             self._mesh_key = None
         key = mesh_hash(obj.mesh)
-        if key != self._mesh_key:
+        if key != self._mesh_key:  # the object's set-up: its collision model and its distance grid
             w.load_object(obj.mesh)
+            SignedDistance.from_mesh(obj.mesh)
             self._mesh_key = key
         w.set_q(self.model.home)
         seeds = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
