@@ -122,24 +122,25 @@ def test_clearance_jacobian_matches_finite_differences(kin):
             break
     assert best is not None, "no configuration with active clearance rows"
     kin.update(best, jacobians=True)
-    P, R = cl.link_poses()
-    rows = cl.near_spheres(P, R)
+    M0 = cl.link_poses()
+    rows, pen0, _ = cl.violations(M0)
     r0, J0 = cl.residual(dofs)
-    # finite differences on the same set of active rows: evaluate penetration of those spheres
+    assert np.array_equal(r0, cl.weight * pen0)
     L = cl.sphere_link[rows]
-    C0 = np.einsum("mij,mj->mi", R[L], cl.centres[rows]) + P[L]
-    pen0, _ = cl.penetration(C0, rows)
-    act = np.flatnonzero(pen0 > 0)
+
+    def centres(M):
+        return np.einsum("mij,mj->mi", M[L, :3, :3], cl.centres[rows]) + M[L, :3, 3]
+
+    # the compiled kernel agrees with the sphere-by-sphere numpy reading of the same spheres
+    assert np.allclose(cl.penetration(centres(M0), rows)[0], pen0, atol=1e-12)
+    # finite differences on the same set of active rows
     h = 1e-6
-    num = np.empty((len(act), len(dofs)))
+    num = np.empty((len(rows), len(dofs)))
     for j, dof in enumerate(dofs):
         q = best.copy()
         q[dof] += h
         kin.update(q)
-        P1, R1 = cl.link_poses()
-        C1 = np.einsum("mij,mj->mi", R1[L], cl.centres[rows]) + P1[L]
-        pen1, _ = cl.penetration(C1, rows)
-        num[:, j] = (pen1[act] - pen0[act]) / h
+        num[:, j] = (cl.penetration(centres(cl.link_poses()), rows)[0] - pen0) / h
     ok = np.abs(num - J0).max(axis=1) < 0.05 + 0.05 * np.abs(num).max(axis=1)
     assert ok.mean() > 0.9  # rows at a grid-cell or table-object switch may differ
 
@@ -160,3 +161,58 @@ def test_hand_database_reproduces_its_own_shapes(kin):
         assert d[0] < 1e-9
     f = triangle_features(db.points[:5], db.pads[:5])
     assert f.shape == (5, 12) and np.all(np.isfinite(f))
+
+
+def test_compiled_distance_reading_is_trilinear_with_its_own_gradient():
+    """The kernel against scipy's trilinear interpolation of the same grid and against central
+    differences of itself (away from cell faces, where the gradient jumps)."""
+    from scipy import ndimage
+
+    mesh = trimesh.creation.torus(major_radius=0.15, minor_radius=0.05)
+    sdf = SignedDistance.from_mesh(mesh)
+    rng = np.random.default_rng(5)
+    hi = sdf.lo + (np.array(sdf.values.shape) - 1) * sdf.pitch
+    pts = sdf.lo + rng.random((4000, 3)) * (hi - sdf.lo)
+    d, g = sdf.query(pts)
+    ref = ndimage.map_coordinates(sdf.values, ((pts - sdf.lo) / sdf.pitch).T, order=1)
+    assert np.abs(d - ref).max() < 1e-12
+    frac = ((pts - sdf.lo) / sdf.pitch) % 1.0
+    interior = np.all((frac > 0.05) & (frac < 0.95), axis=1)
+    h = 1e-3 * sdf.pitch
+    num = np.stack([(sdf.query(pts + h * e)[0] - sdf.query(pts - h * e)[0]) / (2 * h) for e in np.eye(3)], axis=1)
+    assert interior.sum() > 1000
+    assert np.abs(num[interior] - g[interior]).max() < 1e-6
+    # beyond the grid: the distance to the grid's box is added, the gradient points away from it
+    out = np.array([hi + [0.3, 0.0, 0.0]])
+    d_out, g_out = sdf.query(out)
+    d_edge = sdf.query(np.array([hi - [1e-9, 0.0, 0.0]]))[0]
+    assert np.isclose(d_out[0] - d_edge[0], 0.3, atol=1e-6) and np.allclose(g_out[0], [1.0, 0.0, 0.0])
+
+
+def test_clearance_prefilter_keeps_every_violation(kin):
+    """The kernel skips the spheres of links whose bounding sphere is clear: over random
+    configurations near the object it reports exactly the spheres a reading of every sphere finds."""
+    dofs = kin.side_dofs["right"]
+    from toolkit.robot.urdf import load_robot_model
+
+    model = load_robot_model()
+    q0 = np.zeros(kin.nq)
+    names = list(kin.joint_names)
+    for i, n in enumerate(model.joint_names):
+        q0[names.index(n)] = model.home[i]
+    kin.update(q0)
+    palm = kin.frame_pose(kin.palm_frames["right"])[0]
+    cl = _clearance(kin, palm + [0.0, 0.0, -0.09])
+    rng = np.random.default_rng(11)
+    found = 0
+    for _ in range(60):
+        q = kin.clip(q0 + rng.normal(scale=0.15, size=kin.nq) * np.isin(np.arange(kin.nq), dofs))
+        kin.update(q)
+        M = cl.link_poses()
+        rows, pen, _ = cl.violations(M)
+        C = np.einsum("mij,mj->mi", M[cl.sphere_link, :3, :3], cl.centres) + M[cl.sphere_link, :3, 3]
+        every, _ = cl.penetration(C)
+        assert np.array_equal(rows, np.flatnonzero(every > 0))
+        assert np.allclose(pen, every[rows], atol=1e-12)
+        found += len(rows) > 0
+    assert found >= 10

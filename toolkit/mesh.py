@@ -175,32 +175,9 @@ class SignedDistance:
     def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(distance (m,), gradient (m, 3)) at ``pts`` (m, 3); outside the grid the distance
         grows with the distance to the grid's box (the gradient points away from it)."""
-        g = (np.asarray(pts, float) - self.lo) / self.pitch
-        hi = np.array(self.values.shape) - 1
-        gc = np.clip(g, 0, hi - 1e-9)
-        i0 = np.floor(gc).astype(int)
-        f = gc - i0
-        # the 8 corner values in one gather: c[:, a, b, e] = V[x0 + a, y0 + b, z0 + e]
-        c = self.values.ravel()[(i0 @ self._strides)[:, None] + self._corners].reshape(-1, 2, 2, 2)
-        fx, fy, fz = f[:, 0:1, None], f[:, 1], f[:, 2]
-        cx = c[:, 0] * (1 - fx) + c[:, 1] * fx  # (m, 2, 2) over (y, z)
-        cxy = cx[:, 0] * (1 - fy[:, None]) + cx[:, 1] * fy[:, None]  # (m, 2) over z
-        d = cxy[:, 0] * (1 - fz) + cxy[:, 1] * fz
-        # gradient of the trilinear interpolant
-        dx = (c[:, 1] - c[:, 0])  # (m, 2, 2)
-        dxy = dx[:, 0] * (1 - fy[:, None]) + dx[:, 1] * fy[:, None]
-        gx = dxy[:, 0] * (1 - fz) + dxy[:, 1] * fz
-        dy = cx[:, 1] - cx[:, 0]  # (m, 2) over z
-        gy = dy[:, 0] * (1 - fz) + dy[:, 1] * fz
-        gz = cxy[:, 1] - cxy[:, 0]
-        grad = np.stack([gx, gy, gz], axis=1) / self.pitch
-        out = g - gc  # grid units outside the box, per axis
-        far = np.linalg.norm(out, axis=1)
-        if np.any(far > 0):
-            m = far > 0
-            d[m] += far[m] * self.pitch
-            grad[m] = out[m] / far[m, None]
-        return d, grad
+        from .kernels import sdf_query
+
+        return sdf_query(self.values, self.lo, float(self.pitch), np.ascontiguousarray(pts, dtype=float).reshape(-1, 3))
 
 
 _SDF_MEMO: dict = {}

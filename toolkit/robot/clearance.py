@@ -150,12 +150,12 @@ class Clearance:
         if bad:
             raise ValueError(f"{self.kin.urdf}: no frames {bad}")
         pos = {n: i for i, n in enumerate(names)}
-        self.sphere_link = np.array([pos[n] for n in sp.links])
+        self.sphere_link = np.array([pos[n] for n in sp.links], dtype=np.int64)
         self.centres = sp.centres
         self.radii = sp.radii
         # the fingertip spheres touch the object; the distal phalanges may sink in a little
         # (the PyBullet check allows 5 mm); every other link keeps the clearance
-        self.object_ok = np.array([not n.endswith("_tip") for n in sp.links])
+        self.object_ok = np.array([not n.endswith("_tip") for n in sp.links], dtype=bool)
         self.object_need = sp.radii + np.where(
             [n in self.touch_links for n in sp.links], -DISTAL_SINK_M, self.clearance_m
         )
@@ -197,12 +197,10 @@ class Clearance:
         pen, _ = self.penetration(C, self._rigid_rows)
         return float(pen.max()) if len(pen) else 0.0
 
-    def link_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        """(P (l, 3), R (l, 3, 3)) of the sphere links at the kinematics' current state."""
+    def link_poses(self) -> np.ndarray:
+        """(l, 4, 4) poses of the sphere links at the kinematics' current state."""
         oMf = self.kin.data.oMf
-        P = np.array([oMf[f].translation for f in self.frame_ids])
-        R = np.array([oMf[f].rotation for f in self.frame_ids])
-        return P, R
+        return np.array([oMf[f].homogeneous for f in self.frame_ids])
 
     def penetration(self, C: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Per sphere (m,): how far inside its clearance it is (>= 0), and the gradient of the
@@ -223,40 +221,35 @@ class Clearance:
             dirs[w] = (0.0, 0.0, 1.0)
         return pen, dirs
 
-    def near_spheres(self, P: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Indices of the spheres of links whose bounding sphere comes within its clearance of
-        the object or the table (the others cannot be in violation)."""
-        B = np.einsum("lij,lj->li", R, self._bound_c) + P
-        near = np.zeros(len(P), dtype=bool)
-        if self.sdf is not None:
-            near |= self.sdf.query(B)[0] < self._bound_r + self.clearance_m
-        if self.table_z is not None:
-            near |= B[:, 2] - self.table_z < self._bound_r + self.clearance_m
-        return np.flatnonzero(near[self.sphere_link])
+    def violations(self, M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The spheres in violation with the links at ``M`` (:meth:`link_poses`): (indices,
+        penetration (> 0), its derivative by the link's twist (m, 6)), by the compiled kernel; links whose
+        bounding sphere keeps its clearance are skipped (none of their spheres can be in violation)."""
+        from ..kernels import clearance_rows
+
+        sdf = self.sdf
+        return clearance_rows(
+            M, self._bound_c, self._bound_r, self.sphere_link, self.centres, self.radii, self.object_need, self.object_ok,
+            float(self.clearance_m), sdf.values if sdf is not None else _NO_GRID, sdf.lo if sdf is not None else _NO_LO,
+            float(sdf.pitch) if sdf is not None else 1.0, sdf is not None,
+            float(self.table_z) if self.table_z is not None else 0.0, self.table_z is not None,
+        )
 
     def residual(self, dofs: np.ndarray, jac: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Rows of the spheres in violation (after ``kin.update(q, jacobians=jac)``)."""
-        P, R = self.link_poses()
-        rows = self.near_spheres(P, R)
-        L = self.sphere_link[rows]
-        C = np.einsum("mij,mj->mi", R[L], self.centres[rows]) + P[L]
-        pen, dirs = self.penetration(C, rows)
-        act = np.flatnonzero(pen > 0)
-        r = self.weight * pen[act]
+        rows, pen, A = self.violations(self.link_poses())
+        r = self.weight * pen
         if not jac:
             return r, None
-        if not len(act):
-            return r, np.zeros((0, len(dofs)))
-        La = L[act]
-        links = np.unique(La)
-        Jl = np.empty((len(self.frame_ids), 6, len(dofs)))
-        for li in links:
-            Jl[li] = self.kin.frame_jacobian(self.frame_ids[li])[:, dofs]
-        D = dirs[act]
-        lever = C[act] - P[La]
-        # d(pen)/dq = -dir . (v + w x lever) = -dir . v + (dir x lever) . w
-        J = -np.einsum("mk,mkn->mn", D, Jl[La, :3]) + np.einsum("mk,mkn->mn", cross3(D, lever), Jl[La, 3:])
+        J = np.empty((len(rows), len(dofs)))
+        La = self.sphere_link[rows]
+        for li in np.unique(La):  # a violation's row: its twist derivative times its link's Jacobian
+            k = La == li
+            J[k] = A[k] @ self.kin.frame_jacobian(self.frame_ids[li])[:, dofs]
         return r, self.weight * J
+
+
+_NO_GRID, _NO_LO = np.zeros((2, 2, 2)), np.zeros(3)  # stand-ins for the kernel without an object
 
 
 __all__ = ["Clearance", "LinkSpheres", "link_spheres"]

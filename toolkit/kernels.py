@@ -1,0 +1,134 @@
+"""Compiled inner loops (numba): the signed-distance lookup and the IK's clearance rows.
+
+An IK call evaluates its residual hundreds of times, and each evaluation reads the object's
+distance grid at up to 1,400 hand and wrist spheres; in numpy those reads are a few dozen
+small-array operations, dominated by their overhead.  Here each is one pass over the
+points.  The arithmetic is the numpy formulation's, term by term, so the answers agree to
+rounding (the tests compare them with an independent trilinear reading and finite
+differences).
+
+Compiled on first use and cached on disk (``cache=True``), so a new process pays the
+compilation once per machine, not per query.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _read(values, lo, pitch, x, y, z, grad):
+    """Trilinear distance at (x, y, z) and its gradient into ``grad`` (3,); outside the grid the
+    distance grows with the distance to the grid's box and the gradient points away from it."""
+    nx, ny, nz = values.shape
+    g0 = (x - lo[0]) / pitch
+    g1 = (y - lo[1]) / pitch
+    g2 = (z - lo[2]) / pitch
+    c0 = min(max(g0, 0.0), nx - 1 - 1e-9)
+    c1 = min(max(g1, 0.0), ny - 1 - 1e-9)
+    c2 = min(max(g2, 0.0), nz - 1 - 1e-9)
+    i = int(np.floor(c0))
+    j = int(np.floor(c1))
+    k = int(np.floor(c2))
+    fx, fy, fz = c0 - i, c1 - j, c2 - k
+    v000, v001 = values[i, j, k], values[i, j, k + 1]
+    v010, v011 = values[i, j + 1, k], values[i, j + 1, k + 1]
+    v100, v101 = values[i + 1, j, k], values[i + 1, j, k + 1]
+    v110, v111 = values[i + 1, j + 1, k], values[i + 1, j + 1, k + 1]
+    # along x: (y, z) corners
+    x00 = v000 * (1 - fx) + v100 * fx
+    x01 = v001 * (1 - fx) + v101 * fx
+    x10 = v010 * (1 - fx) + v110 * fx
+    x11 = v011 * (1 - fx) + v111 * fx
+    # along y: z corners
+    xy0 = x00 * (1 - fy) + x10 * fy
+    xy1 = x01 * (1 - fy) + x11 * fy
+    d = xy0 * (1 - fz) + xy1 * fz
+    dx0 = (v100 - v000) * (1 - fy) + (v110 - v010) * fy
+    dx1 = (v101 - v001) * (1 - fy) + (v111 - v011) * fy
+    grad[0] = (dx0 * (1 - fz) + dx1 * fz) / pitch
+    dy0 = x10 - x00
+    dy1 = x11 - x01
+    grad[1] = (dy0 * (1 - fz) + dy1 * fz) / pitch
+    grad[2] = (xy1 - xy0) / pitch
+    o0, o1, o2 = g0 - c0, g1 - c1, g2 - c2
+    far = np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+    if far > 0:
+        d += far * pitch
+        grad[0], grad[1], grad[2] = o0 / far, o1 / far, o2 / far
+    return d
+
+
+@njit(cache=True, nogil=True)
+def sdf_query(values, lo, pitch, pts):
+    """(distance (m,), gradient (m, 3)) of the grid ``values`` at ``pts`` (m, 3)."""
+    m = pts.shape[0]
+    d = np.empty(m)
+    grad = np.empty((m, 3))
+    for n in range(m):
+        d[n] = _read(values, lo, pitch, pts[n, 0], pts[n, 1], pts[n, 2], grad[n])
+    return d, grad
+
+
+@njit(cache=True, nogil=True)
+def clearance_rows(M, bound_c, bound_r, sphere_link, centres, radii, object_need, object_ok, clearance,
+                   values, lo, pitch, has_sdf, table_z, has_table):
+    """The spheres in violation with the links at poses ``M`` (l, 4, 4): their indices, how far
+    inside their clearance (> 0), and the derivative of that depth by the twist of the sphere's
+    link (m, 6: linear, angular; with the distance's gradient d pointing out, the lever l from
+    the link origin to the centre: -d and d x l).
+
+    Spheres of a link whose bounding sphere (``bound_c`` in the link frame, ``bound_r``) keeps
+    its clearance from the object and the table are skipped; for the others the object (its
+    need ``object_need``, unless ``object_ok`` exempts the sphere) and the table top, whichever
+    is violated more."""
+    n_links = M.shape[0]
+    near = np.zeros(n_links, dtype=np.bool_)
+    g = np.empty(3)
+    for li in range(n_links):
+        bx = M[li, 0, 0] * bound_c[li, 0] + M[li, 0, 1] * bound_c[li, 1] + M[li, 0, 2] * bound_c[li, 2] + M[li, 0, 3]
+        by = M[li, 1, 0] * bound_c[li, 0] + M[li, 1, 1] * bound_c[li, 1] + M[li, 1, 2] * bound_c[li, 2] + M[li, 1, 3]
+        bz = M[li, 2, 0] * bound_c[li, 0] + M[li, 2, 1] * bound_c[li, 1] + M[li, 2, 2] * bound_c[li, 2] + M[li, 2, 3]
+        need = bound_r[li] + clearance
+        if has_sdf and _read(values, lo, pitch, bx, by, bz, g) < need:
+            near[li] = True
+        if has_table and bz - table_z < need:
+            near[li] = True
+    m = sphere_link.shape[0]
+    rows = np.empty(m, dtype=np.int64)
+    pen = np.empty(m)
+    A = np.empty((m, 6))
+    count = 0
+    for s in range(m):
+        li = sphere_link[s]
+        if not near[li]:
+            continue
+        cx = M[li, 0, 0] * centres[s, 0] + M[li, 0, 1] * centres[s, 1] + M[li, 0, 2] * centres[s, 2] + M[li, 0, 3]
+        cy = M[li, 1, 0] * centres[s, 0] + M[li, 1, 1] * centres[s, 1] + M[li, 1, 2] * centres[s, 2] + M[li, 1, 3]
+        cz = M[li, 2, 0] * centres[s, 0] + M[li, 2, 1] * centres[s, 1] + M[li, 2, 2] * centres[s, 2] + M[li, 2, 3]
+        p = 0.0
+        d0 = d1 = d2 = 0.0
+        if has_sdf and object_ok[s]:
+            d = _read(values, lo, pitch, cx, cy, cz, g)
+            if object_need[s] - d > 0:
+                p = object_need[s] - d
+                d0, d1, d2 = g[0], g[1], g[2]
+        if has_table:
+            pt = radii[s] + clearance - (cz - table_z)
+            if pt > p:
+                p = pt
+                d0, d1, d2 = 0.0, 0.0, 1.0
+        if p > 0:
+            rows[count] = s
+            pen[count] = p
+            lx, ly, lz = cx - M[li, 0, 3], cy - M[li, 1, 3], cz - M[li, 2, 3]
+            A[count, 0], A[count, 1], A[count, 2] = -d0, -d1, -d2
+            A[count, 3] = d1 * lz - d2 * ly
+            A[count, 4] = d2 * lx - d0 * lz
+            A[count, 5] = d0 * ly - d1 * lx
+            count += 1
+    return rows[:count], pen[:count], A[:count]
+
+
+__all__ = ["clearance_rows", "sdf_query"]
