@@ -91,6 +91,25 @@ def test_simplification_shortens_the_path():
     assert short.path_length_rad < raw.path_length_rad
 
 
+def test_simplification_spends_at_most_its_budget_of_checks_and_is_reproducible():
+    """The shortcutting stops once it has spent ``simplify_checks`` state checks (the edge it is
+    on is finished: at most one edge's checks more), so a seed gives the same path on a
+    fast or a slow machine; a bigger budget shortens the path at least as much."""
+    problem = lambda: wall_problem(seed=5)  # noqa: E731
+    step = problem().resolution_rad
+    one_edge = int(np.ceil(2 * np.pi / step)) + 1  # the most states an edge inside the bounds can have
+    runs = {}
+    for budget in (40, 40, 5000):
+        r = PLANNER.build({"name": "rrt_connect", "simplify_checks": budget, "straight_line_first": False}).plan(problem())
+        assert r.success, r.reason
+        assert r.extras["simplify_checks"] <= budget + one_edge
+        runs.setdefault(budget, []).append(r)
+    a, b = runs[40]
+    assert np.array_equal(a.waypoints, b.waypoints)
+    assert runs[5000][0].extras["simplify_checks"] > 40 + one_edge or runs[5000][0].extras["simplify_rounds"] < 3
+    assert runs[5000][0].path_length_rad <= a.path_length_rad + 1e-9
+
+
 def test_straight_line_first_returns_the_line_when_free():
     problem = PlanProblem(vec(-1.0, 2.5), vec(1.0, 2.5), LO, HI, wall_free, displacement=linear_displacement)
     for name in OMPL_PLANNERS:

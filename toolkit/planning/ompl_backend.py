@@ -14,10 +14,12 @@
   midpoints (bisection order, as OMPL does).  Sampled states go through the state
   validity callback.  Both call the same counting ``is_valid``.  The simplifier's
   shortcuts are checked the same way.
-* **Time**: the search stops at the planner's deadline (``time_limit_s`` after ``plan``
-  was called); the simplification too, but it always gets at least 10% of the limit
-  after the search.  A simplification cut short by its budget is the one thing that can
-  make two runs with the same seed differ.
+* **Budgets**: the search stops at the planner's deadline (``time_limit_s`` after ``plan``
+  was called).  The simplification has a budget of state checks (``simplify_checks``):
+  once spent, every further shortcut is refused, so the same seed gives the same path
+  whatever the machine's speed; the deadline stays a safety net (it always gets at
+  least 10% of the limit after the search).  Only a simplification cut short by that
+  net can make two runs with the same seed differ.
 """
 
 from __future__ import annotations
@@ -63,9 +65,9 @@ def ompl_seed(seed: int) -> int:
 
 def _make_edge_validator(ob, si, n: int, step: float, check: CountingCheck, cutoff: list[float]):
     """The Python motion validator (see the module docstring).  After ``cutoff[0]``
-    (``time.perf_counter()`` seconds) it refuses every edge without checking: that is how
-    the simplifier, whose OMPL calls take no time limit, is stopped (refusing a shortcut
-    leaves the path as valid as it was)."""
+    (``time.perf_counter()`` seconds), or once ``check.count`` reaches ``cutoff[1]``, it
+    refuses every edge without checking: that is how the simplifier, whose OMPL calls take
+    no budget, is stopped (refusing a shortcut leaves the path as valid as it was)."""
 
     class EdgeValidator(ob.MotionValidator):
         def checkMotion(self, s1, s2, *last_valid):
@@ -74,7 +76,7 @@ def _make_edge_validator(ob, si, n: int, step: float, check: CountingCheck, cuto
                     "this OMPL planner needs checkMotion(s1, s2, lastValid), which the toolkit's "
                     "motion validator does not provide"
                 )
-            if time.perf_counter() >= cutoff[0]:
+            if check.count >= cutoff[1] or time.perf_counter() >= cutoff[0]:
                 return False
             return segment_is_valid(np.array(s1[0:n]), np.array(s2[0:n]), step, check)
 
@@ -91,7 +93,7 @@ class OmplContext:
     si: object
     n: int
     validator: object  # kept referenced for the lifetime of the setup
-    cutoff: list[float]  # [time after which the validator refuses every edge]
+    cutoff: list[float]  # [time, check count] after which the validator refuses every edge
 
     def waypoints(self, path) -> np.ndarray:
         n = self.n
@@ -116,7 +118,7 @@ def make_context(problem: PlanProblem, check: CountingCheck) -> OmplContext:
 
     ss.setStateValidityChecker(state_valid)
     si = ss.getSpaceInformation()
-    cutoff = [math.inf]
+    cutoff = [math.inf, math.inf]
     validator = _make_edge_validator(ob, si, n, problem.resolution_rad, check, cutoff)
     si.setMotionValidator(validator)
     start, goal = space.allocState(), space.allocState()
@@ -126,7 +128,8 @@ def make_context(problem: PlanProblem, check: CountingCheck) -> OmplContext:
     return OmplContext(ob, og, ss, si, n, validator, cutoff)
 
 
-def simplify(ctx: OmplContext, path, until: float, attempts: int) -> int:
+def simplify(ctx: OmplContext, path, until: float, attempts: int, check: CountingCheck | None = None,
+             max_checks: float = math.inf) -> int:
     """Shortcut ``path`` in place with OMPL's PathSimplifier; returns the rounds run.
 
     A round is ``reduceVertices`` (join non-adjacent vertices), ``partialShortcutPath``
@@ -135,12 +138,15 @@ def simplify(ctx: OmplContext, path, until: float, attempts: int) -> int:
     vertex paths the planners return) and ``collapseCloseVertices``.  No B-spline
     smoothing and no interpolation, so the vertices stay few.  At most
     :data:`SIMPLIFY_ROUNDS` rounds, while a round shortens the path by 0.1% or more;
-    at ``until`` (``time.perf_counter()`` seconds) every further shortcut is refused."""
+    after ``max_checks`` state checks of ``check`` (the edge being checked is finished), or
+    at ``until`` (``time.perf_counter()`` seconds), every further shortcut is refused."""
     ps = ctx.og.PathSimplifier(ctx.si)
-    ctx.cutoff[0] = until
+    stop_at = check.count + max_checks if check is not None else math.inf
+    ctx.cutoff[0], ctx.cutoff[1] = until, stop_at
     rounds = 0
     try:
-        while rounds < SIMPLIFY_ROUNDS and path.getStateCount() >= 3 and time.perf_counter() < until:
+        while (rounds < SIMPLIFY_ROUNDS and path.getStateCount() >= 3 and time.perf_counter() < until
+               and (check is None or check.count < stop_at)):
             before = path.length()
             ps.reduceVertices(path)
             ps.partialShortcutPath(path, attempts, max(1, attempts // 2))
@@ -149,7 +155,7 @@ def simplify(ctx: OmplContext, path, until: float, attempts: int) -> int:
             if path.length() > before * (1.0 - SIMPLIFY_MIN_GAIN):
                 break
     finally:
-        ctx.cutoff[0] = math.inf
+        ctx.cutoff[0] = ctx.cutoff[1] = math.inf
     return rounds
 
 
@@ -165,6 +171,7 @@ def run(
     time_limit_s: float,
     termination: Termination | None = None,
     shortcut_attempts: int = 0,
+    simplify_checks: float = math.inf,
     straight_line_first: bool = True,
 ) -> SearchOutcome:
     """Seed, build, solve, simplify, and read back one OMPL query.
@@ -174,8 +181,9 @@ def run(
     ``straight_line_first``: check the straight start -> goal segment first (as OMPL's
     ``ProblemDefinition.isStraightLinePathValid`` does), then the problem's via points
     (:func:`straight_lines`), and return the first valid one.  ``shortcut_attempts``: 0 for
-    no simplification, else see :func:`simplify`; it runs until ``deadline``, or for
-    ``SIMPLIFY_MIN_SHARE * time_limit_s`` after the search if that is later."""
+    no simplification, else see :func:`simplify`: at most ``simplify_checks`` state checks,
+    and until ``deadline``, or for ``SIMPLIFY_MIN_SHARE * time_limit_s`` after the search if
+    that is later."""
     within = f"{time_limit_s:g} s"
     if straight_line_first:
         found = straight_lines(problem, check)
@@ -211,7 +219,9 @@ def run(
         extras["checks_before_simplify"] = check.count
         if shortcut_attempts > 0:
             until = max(deadline, time.perf_counter() + SIMPLIFY_MIN_SHARE * time_limit_s)
-            extras["simplify_rounds"] = simplify(ctx, path, until, shortcut_attempts)
+            c0 = check.count
+            extras["simplify_rounds"] = simplify(ctx, path, until, shortcut_attempts, check, simplify_checks)
+            extras["simplify_checks"] = check.count - c0
         return SearchOutcome(True, ctx.waypoints(path), "ok", extras)
 
 

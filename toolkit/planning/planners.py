@@ -34,6 +34,9 @@ from . import ompl_backend
 from .base import CountingCheck, PlannerConfig, PlanProblem, Planner, SearchOutcome
 from .path import joint_steps, lerp, segment_fractions
 
+#: the shortcutting's default budget of state checks: most of the length it would take off
+#: with no budget, at a third of the checks (README: planning)
+SIMPLIFY_CHECKS = 600
 RANGE_DOC = "longest tree extension, rad (L2); 0 = OMPL's default (20% of the joint-space diagonal)"
 
 
@@ -73,6 +76,10 @@ class OmplConfig(PlannerConfig):
         "problem's via points, before searching",
     )
     shortcut_attempts: int = Field(20, ge=1, description="shortcuts tried per simplification round")
+    simplify_checks: int = Field(
+        SIMPLIFY_CHECKS, ge=1, description="state checks the shortcutting may spend (then it stops: the same path "
+        "for a seed on any machine)",
+    )
     recheck_retries: int = Field(
         2, ge=0, description="after a failed 1 cm re-check, search again (new seed, half the resolution) this often"
     )
@@ -99,6 +106,7 @@ class _OmplPlanner(Planner):
             time_limit_s=self.config.time_limit_s,
             termination=self._termination(),
             shortcut_attempts=self.config.shortcut_attempts if self.config.simplify else 0,
+            simplify_checks=self.config.simplify_checks,
             straight_line_first=self.config.straight_line_first,
         )
 
