@@ -230,19 +230,25 @@ class JacobianTranspose(_Solver):
 
 
 def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm: bool):
-    """Damped least squares (fixed damping) or Levenberg-Marquardt (adaptive damping)."""
+    """Damped least squares (fixed damping) or Levenberg-Marquardt (adaptive damping); stops
+    at the first iterate that meets the tolerance with the clearance kept (the clearance rows
+    and the contacts pull against each other near the surface, so the fingertip error rarely
+    falls far below the tolerance: going on would spend the iterations for a millimetre)."""
     x = x0.copy()
     lam = lam0
     r, J = pb.residual(x)
     cost = r @ r
     cost_before = np.inf  # the cost PROGRESS_WINDOW iterations ago
+    best = np.empty(iters + 1)  # best[k]: the lowest worst-fingertip error of the first k + 1 evaluations
+    best[0] = _tip_error(r)
     for it in range(iters):
-        if np.abs(r[:9]).max() < 0.5 * cfg.tolerance_m / np.sqrt(3) and pb.clear(r):
-            if pb.ok(x, cfg):
-                return x
+        # every coordinate within the tolerance is necessary for the distance to be: cheap to test first
+        if np.abs(r[:9]).max() <= cfg.tolerance_m and pb.clear(r) and pb.ok(x, cfg):
+            return x
         xn = np.clip(x - damped_step(J, r, lam), pb.lo, pb.hi)
         rn, Jn = pb.residual(xn)
         cn = rn @ rn
+        best[it + 1] = min(best[it], _tip_error(rn))
         if not lm or cn < cost:
             x, r, J, cost = xn, rn, Jn, cn
             if lm:
@@ -257,7 +263,16 @@ def _dls_descend(pb: SideProblem, x0, deadline, iters: int, lam0: float, cfg, lm
             if cost > PROGRESS_RATIO * cost_before:
                 break  # a local minimum (limits, clearance): it would use up its iterations there
             cost_before = cost
+        k = it + 1
+        if k >= TIP_WINDOW and best[k] > cfg.tolerance_m and best[k] > TIP_RATIO * best[k - TIP_WINDOW]:
+            break  # the fingertips stopped closing in: the clearance or the limits hold them off
     return x
+
+
+def _tip_error(r: np.ndarray) -> float:
+    """The worst fingertip's distance from its contact, from a residual's first nine rows."""
+    e = r[:9]
+    return float(np.sqrt(max(e[0] ** 2 + e[1] ** 2 + e[2] ** 2, e[3] ** 2 + e[4] ** 2 + e[5] ** 2, e[6] ** 2 + e[7] ** 2 + e[8] ** 2)))
 
 
 STALL_ITERATIONS = 25
@@ -265,6 +280,9 @@ STALL_ERROR_M = 0.02
 #: a descent whose cost fell by less than 2% over the last 15 iterations stops
 PROGRESS_WINDOW = 15
 PROGRESS_RATIO = 0.98
+#: a descent whose best fingertip error fell by less than 2% over its last 8 evaluations stops
+TIP_WINDOW = 8
+TIP_RATIO = 0.98
 
 
 class _NumericStarts(_Solver):
