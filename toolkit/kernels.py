@@ -71,18 +71,33 @@ def sdf_query(values, lo, pitch, pts):
     return d, grad
 
 
+#: columns of ``clearance_rows``'s sphere table and entries of its parameter vector (few
+#: arguments: numba's dispatcher checks each argument's type on every call)
+SPHERE_X, SPHERE_R, SPHERE_NEED, SPHERE_OBJECT, SPHERE_LINK = 0, 3, 4, 5, 6
+PARAM_CLEARANCE, PARAM_HAS_SDF, PARAM_TABLE_Z, PARAM_HAS_TABLE, PARAM_LO, PARAM_PITCH = 0, 1, 2, 3, 4, 7
+
+
 @njit(cache=True, nogil=True)
-def clearance_rows(M, bound_c, bound_r, sphere_link, centres, radii, object_need, object_ok, clearance,
-                   values, lo, pitch, has_sdf, table_z, has_table):
+def clearance_rows(M, spheres, bounds, values, params):
     """The spheres in violation with the links at poses ``M`` (l, 4, 4): their indices, how far
     inside their clearance (> 0), and the derivative of that depth by the twist of the sphere's
     link (m, 6: linear, angular; with the distance's gradient d pointing out, the lever l from
     the link origin to the centre: -d and d x l).
 
-    Spheres of a link whose bounding sphere (``bound_c`` in the link frame, ``bound_r``) keeps
-    its clearance from the object and the table are skipped; for the others the object (its
-    need ``object_need``, unless ``object_ok`` exempts the sphere) and the table top, whichever
-    is violated more."""
+    ``spheres`` (m, 7): centre in its link's frame, radius, the distance it needs from the
+    object, whether the object counts for it (0 exempts it), its link's index.  ``bounds``
+    (l, 4): per link a bounding sphere (centre in the link frame, radius): the spheres of a
+    link whose bounding sphere keeps its clearance from the object and the table are
+    skipped.  ``values``: the object's distance grid; ``params``: clearance, has an object
+    (0/1), table top z, has a table (0/1), the grid's origin (3) and pitch.  A sphere's
+    violation is the object's or the table's, whichever is larger."""
+    clearance = params[0]
+    has_sdf = params[1] > 0
+    table_z = params[2]
+    has_table = params[3] > 0
+    lo = params[4:7]
+    pitch = params[7]
+    bound_c = bounds[:, :3]
     n_links = M.shape[0]
     near = np.zeros(n_links, dtype=np.bool_)
     g = np.empty(3)
@@ -90,32 +105,33 @@ def clearance_rows(M, bound_c, bound_r, sphere_link, centres, radii, object_need
         bx = M[li, 0, 0] * bound_c[li, 0] + M[li, 0, 1] * bound_c[li, 1] + M[li, 0, 2] * bound_c[li, 2] + M[li, 0, 3]
         by = M[li, 1, 0] * bound_c[li, 0] + M[li, 1, 1] * bound_c[li, 1] + M[li, 1, 2] * bound_c[li, 2] + M[li, 1, 3]
         bz = M[li, 2, 0] * bound_c[li, 0] + M[li, 2, 1] * bound_c[li, 1] + M[li, 2, 2] * bound_c[li, 2] + M[li, 2, 3]
-        need = bound_r[li] + clearance
+        need = bounds[li, 3] + clearance
         if has_sdf and _read(values, lo, pitch, bx, by, bz, g) < need:
             near[li] = True
         if has_table and bz - table_z < need:
             near[li] = True
-    m = sphere_link.shape[0]
+    m = spheres.shape[0]
     rows = np.empty(m, dtype=np.int64)
     pen = np.empty(m)
     A = np.empty((m, 6))
     count = 0
     for s in range(m):
-        li = sphere_link[s]
+        li = int(spheres[s, 6])
         if not near[li]:
             continue
-        cx = M[li, 0, 0] * centres[s, 0] + M[li, 0, 1] * centres[s, 1] + M[li, 0, 2] * centres[s, 2] + M[li, 0, 3]
-        cy = M[li, 1, 0] * centres[s, 0] + M[li, 1, 1] * centres[s, 1] + M[li, 1, 2] * centres[s, 2] + M[li, 1, 3]
-        cz = M[li, 2, 0] * centres[s, 0] + M[li, 2, 1] * centres[s, 1] + M[li, 2, 2] * centres[s, 2] + M[li, 2, 3]
+        sx, sy, sz = spheres[s, 0], spheres[s, 1], spheres[s, 2]
+        cx = M[li, 0, 0] * sx + M[li, 0, 1] * sy + M[li, 0, 2] * sz + M[li, 0, 3]
+        cy = M[li, 1, 0] * sx + M[li, 1, 1] * sy + M[li, 1, 2] * sz + M[li, 1, 3]
+        cz = M[li, 2, 0] * sx + M[li, 2, 1] * sy + M[li, 2, 2] * sz + M[li, 2, 3]
         p = 0.0
         d0 = d1 = d2 = 0.0
-        if has_sdf and object_ok[s]:
+        if has_sdf and spheres[s, 5] > 0:
             d = _read(values, lo, pitch, cx, cy, cz, g)
-            if object_need[s] - d > 0:
-                p = object_need[s] - d
+            if spheres[s, 4] - d > 0:
+                p = spheres[s, 4] - d
                 d0, d1, d2 = g[0], g[1], g[2]
         if has_table:
-            pt = radii[s] + clearance - (cz - table_z)
+            pt = spheres[s, 3] + clearance - (cz - table_z)
             if pt > p:
                 p = pt
                 d0, d1, d2 = 0.0, 0.0, 1.0

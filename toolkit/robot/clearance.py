@@ -182,6 +182,7 @@ class Clearance:
             c = 0.5 * (self.centres[k].min(axis=0) + self.centres[k].max(axis=0))
             self._bound_c[li] = c
             self._bound_r[li] = float((np.linalg.norm(self.centres[k] - c, axis=1) + self.radii[k]).max())
+        self._kernel_tables()
 
     def rigid_penetration_batch(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
         """:meth:`rigid_penetration` for m palm poses (rotations (m, 3, 3), positions (m, 3))."""
@@ -227,29 +228,39 @@ class Clearance:
         bounding sphere keeps its clearance are skipped (none of their spheres can be in violation)."""
         from ..kernels import clearance_rows
 
+        return clearance_rows(M, self._kernel_spheres, self._kernel_bounds, self._kernel_grid, self._kernel_params)
+
+    def _kernel_tables(self) -> None:
+        """The sphere table, link bounds and parameters :func:`~toolkit.kernels.clearance_rows` reads."""
         sdf = self.sdf
-        return clearance_rows(
-            M, self._bound_c, self._bound_r, self.sphere_link, self.centres, self.radii, self.object_need, self.object_ok,
-            float(self.clearance_m), sdf.values if sdf is not None else _NO_GRID, sdf.lo if sdf is not None else _NO_LO,
-            float(sdf.pitch) if sdf is not None else 1.0, sdf is not None,
-            float(self.table_z) if self.table_z is not None else 0.0, self.table_z is not None,
-        )
+        self._kernel_spheres = np.ascontiguousarray(np.column_stack(
+            [self.centres, self.radii, self.object_need, self.object_ok.astype(float), self.sphere_link.astype(float)]))
+        self._kernel_bounds = np.ascontiguousarray(np.column_stack([self._bound_c, self._bound_r]))
+        self._kernel_grid = sdf.values if sdf is not None else np.zeros((2, 2, 2))
+        self._kernel_params = np.array([
+            self.clearance_m, float(sdf is not None), self.table_z if self.table_z is not None else 0.0,
+            float(self.table_z is not None), *(sdf.lo if sdf is not None else np.zeros(3)), sdf.pitch if sdf is not None else 1.0,
+        ], dtype=float)
 
     def residual(self, dofs: np.ndarray, jac: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Rows of the spheres in violation (after ``kin.update(q, jacobians=jac)``)."""
         rows, pen, A = self.violations(self.link_poses())
-        r = self.weight * pen
+        r = self.weight * pen if self.weight != 1.0 else pen
         if not jac:
             return r, None
-        J = np.empty((len(rows), len(dofs)))
-        La = self.sphere_link[rows]
-        for li in np.unique(La):  # a violation's row: its twist derivative times its link's Jacobian
-            k = La == li
-            J[k] = A[k] @ self.kin.frame_jacobian(self.frame_ids[li])[:, dofs]
-        return r, self.weight * J
-
-
-_NO_GRID, _NO_LO = np.zeros((2, 2, 2)), np.zeros(3)  # stand-ins for the kernel without an object
+        n = len(rows)
+        J = np.empty((n, len(dofs)))
+        if n:
+            # a row's Jacobian: its twist derivative times its link's; a link's spheres are
+            # consecutive (link_spheres), so are its rows
+            La = self.sphere_link[rows]
+            cuts = np.flatnonzero(La[1:] != La[:-1]) + 1
+            starts, ends = np.r_[0, cuts].tolist(), np.r_[cuts, n].tolist()
+            for a, b in zip(starts, ends):
+                J[a:b] = A[a:b] @ self.kin.frame_jacobian(self.frame_ids[La[a]])[:, dofs]
+            if self.weight != 1.0:
+                J *= self.weight
+        return r, J
 
 
 __all__ = ["Clearance", "LinkSpheres", "link_spheres"]
