@@ -168,6 +168,16 @@ def candidate_grasps(
                 learned[n_learned % LEARN_MAX] = u
                 n_learned += 1
 
+        def learned_screen(Wa: np.ndarray, Wb: np.ndarray, ha: np.ndarray, hb: np.ndarray) -> np.ndarray:
+            """(h,) bool: the pairs (``Wa[ha]``, ``Wb[hb]``) that reach the threshold along every
+            learned normal (a pair's support is the larger of its two triplets')."""
+            L = learned[: min(n_learned, LEARN_MAX)]
+            ua, ia = np.unique(ha, return_inverse=True)
+            ub, ib = np.unique(hb, return_inverse=True)
+            Sa = (Wa[ua] @ L.T).max(axis=1)  # (rows, learned)
+            Sb = (Wb[ub] @ L.T).max(axis=1)
+            return np.maximum(Sa[ia], Sb[ib]).min(axis=1) >= thr
+
         cache: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
 
     for i, j in level_pairs:
@@ -197,7 +207,16 @@ def candidate_grasps(
                 hits = np.flatnonzero(flat >= thr)
                 if best_bound_first:  # within the block, the loosest-bounded (most promising) pairs first
                     hits = hits[np.argsort(-flat[hits], kind="stable")]
-                for h in hits:
+                # the learned normals reject most pairs of a marginal object: all the block's at once,
+                # again after each learning, so the loop below meets few pairs they reject
+                pos, screened = 0, 0
+                while pos < len(hits):
+                    if n_learned != screened:
+                        rest = hits[pos:]
+                        hits, pos, screened = rest[learned_screen(Wr, Wl, r0 + rest // len(tl), rest % len(tl))], 0, n_learned
+                        continue
+                    h = hits[pos]
+                    pos += 1
                     if counts.hulls >= hulls_end or time.perf_counter() > deadline:
                         counts.pairs_tested = base + (upper.size if best_bound_first else int(h))
                         counts.search_s += time.perf_counter() - t0
