@@ -9,10 +9,8 @@ collision queries (:mod:`toolkit.robot.world`) and the IK's clearance terms
 from __future__ import annotations
 
 import hashlib
-import os
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
@@ -32,25 +30,22 @@ def mesh_hash(mesh) -> str:
     return h.hexdigest()[:20]
 
 
-def _decomposition_cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "bimanual-grasp-toolkit" / "vhacd"
-
-
 _DECOMP_MEMO: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
 
 
 def convex_decomposition(mesh, **vhacd_args) -> list[tuple[np.ndarray, np.ndarray]]:
     """Approximate convex decomposition of ``mesh`` as [(vertices (k,3), faces (f,3))], through
-    trimesh/vhacdx (slow: seconds); cached per mesh hash in memory and on disk."""
-    key = mesh_hash(mesh) + hashlib.sha256(repr(sorted(vhacd_args.items())).encode()).hexdigest()[:8]
+    trimesh/vhacdx (slow: seconds); cached per mesh hash in memory and on disk
+    (:mod:`toolkit.diskcache`)."""
+    from . import diskcache
+
+    key = diskcache.key("vhacd", mesh_hash(mesh), sorted(vhacd_args.items()))
     if key in _DECOMP_MEMO:
         return _DECOMP_MEMO[key]
-    path = _decomposition_cache_dir() / f"{key}.npz"
+    hit = diskcache.read("vhacd", key)
     parts: list[tuple[np.ndarray, np.ndarray]] = []
-    if path.is_file():
-        with np.load(path) as z:
-            parts = [(z[f"v{i}"], z[f"f{i}"]) for i in range(int(z["n"]))]
+    if hit is not None:
+        parts = [(hit[f"v{i}"], hit[f"f{i}"]) for i in range(int(hit["n"]))]
     else:
         from trimesh.decomposition import convex_decomposition as _vhacd
 
@@ -59,14 +54,8 @@ def convex_decomposition(mesh, **vhacd_args) -> list[tuple[np.ndarray, np.ndarra
         for d in out:
             v, f = (d["vertices"], d["faces"]) if isinstance(d, dict) else (d.vertices, d.faces)
             parts.append((np.asarray(v, dtype=float), np.asarray(f, dtype=np.int64)))
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            arrays = {f"v{i}": v for i, (v, _) in enumerate(parts)} | {f"f{i}": f for i, (_, f) in enumerate(parts)}
-            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-            np.savez_compressed(tmp, n=len(parts), **arrays)
-            os.replace(tmp, path)
-        except OSError:
-            pass  # the cache is an optimisation
+        arrays = {f"v{i}": v for i, (v, _) in enumerate(parts)} | {f"f{i}": f for i, (_, f) in enumerate(parts)}
+        diskcache.write("vhacd", key, n=np.int64(len(parts)), **arrays)
     _DECOMP_MEMO[key] = parts
     return parts
 
@@ -184,11 +173,22 @@ _SDF_MEMO: dict = {}
 
 
 def _sdf_cached(key, mesh, pitch, pad) -> SignedDistance:
+    """In memory per process, on disk across processes (:mod:`toolkit.diskcache`)."""
+    from . import diskcache
+
     k = (key, pitch, pad)
     if k not in _SDF_MEMO:
         if len(_SDF_MEMO) > 16:
             _SDF_MEMO.clear()
-        _SDF_MEMO[k] = _build_sdf(mesh, pitch, pad)
+        name = diskcache.key("sdf", key, pitch, pad, SDF_ERROR_PITCHES)
+        hit = diskcache.read("sdf", name)
+        if hit is not None:
+            sdf = SignedDistance(hit["lo"], float(hit["pitch"]), hit["values"], float(hit["pad"]), hit["outer"])
+        else:
+            sdf = _build_sdf(mesh, pitch, pad)
+            diskcache.write("sdf", name, lo=sdf.lo, pitch=np.float64(sdf.pitch), values=sdf.values, pad=np.float64(sdf.pad),
+                            outer=sdf.outer)
+        _SDF_MEMO[k] = sdf
     return _SDF_MEMO[k]
 
 

@@ -73,9 +73,25 @@ class HandDatabase:
 
 @lru_cache(maxsize=4)
 def hand_database(urdf: str, side: str, seed: int = 0) -> HandDatabase:
-    """The database of ``side`` (built once per process)."""
+    """The database of ``side``: once per process, from the disk cache (:mod:`toolkit.diskcache`,
+    keyed by the URDF's content and the sampling's parameters) when it holds it."""
     from scipy.spatial import cKDTree
 
+    from .. import diskcache
+    from .urdf import resolved_urdf
+
+    name = diskcache.key("handdb", diskcache.file_hash(resolved_urdf(urdf)), side, seed, PER_FINGER, COMBINATIONS,
+                         D_MIN_M, D_MIN_INDEX_MIDDLE_M, FINGERS)
+    hit = diskcache.read("handdb", name)
+    if hit is None:
+        hit = _sample_database(urdf, side, seed)
+        diskcache.write("handdb", name, **hit)
+    P, Z = hit["points"], hit["pads"]
+    return HandDatabase(side, hit["fingers"], P, Z, cKDTree(triangle_features(P, Z)))
+
+
+def _sample_database(urdf: str, side: str, seed: int) -> dict[str, np.ndarray]:
+    """The configurations of the database (module docstring): fingers, points, pads."""
     from .kinematics import load_kinematics
 
     kin = load_kinematics(urdf)
@@ -108,5 +124,4 @@ def hand_database(urdf: str, side: str, seed: int = 0) -> HandDatabase:
     ok = (d(0, 1) >= D_MIN_M) & (d(0, 2) >= D_MIN_M) & (d(1, 2) >= D_MIN_INDEX_MIDDLE_M)
     keep = np.flatnonzero(ok)[:COMBINATIONS]
     fingers = np.concatenate([per[f][0][k[keep]] for f, k in zip(FINGERS, pick)], axis=1)
-    P, Z = P[keep], Z[keep]
-    return HandDatabase(side, fingers, P, Z, cKDTree(triangle_features(P, Z)))
+    return {"fingers": fingers, "points": P[keep], "pads": Z[keep]}
