@@ -37,12 +37,12 @@ def convex_decomposition(mesh, **vhacd_args) -> list[tuple[np.ndarray, np.ndarra
     """Approximate convex decomposition of ``mesh`` as [(vertices (k,3), faces (f,3))], through
     trimesh/vhacdx (slow: seconds); cached per mesh hash in memory and on disk
     (:mod:`toolkit.diskcache`)."""
-    from . import diskcache
+    from .diskcache import key as cache_key, read as cache_read, write as cache_write
 
-    key = diskcache.key("vhacd", mesh_hash(mesh), sorted(vhacd_args.items()))
+    key = cache_key("vhacd", mesh_hash(mesh), sorted(vhacd_args.items()))
     if key in _DECOMP_MEMO:
         return _DECOMP_MEMO[key]
-    hit = diskcache.read("vhacd", key)
+    hit = cache_read("vhacd", key)
     parts: list[tuple[np.ndarray, np.ndarray]] = []
     if hit is not None:
         parts = [(hit[f"v{i}"], hit[f"f{i}"]) for i in range(int(hit["n"]))]
@@ -55,7 +55,7 @@ def convex_decomposition(mesh, **vhacd_args) -> list[tuple[np.ndarray, np.ndarra
             v, f = (d["vertices"], d["faces"]) if isinstance(d, dict) else (d.vertices, d.faces)
             parts.append((np.asarray(v, dtype=float), np.asarray(f, dtype=np.int64)))
         arrays = {f"v{i}": v for i, (v, _) in enumerate(parts)} | {f"f{i}": f for i, (_, f) in enumerate(parts)}
-        diskcache.write("vhacd", key, n=np.int64(len(parts)), **arrays)
+        cache_write("vhacd", key, n=np.int64(len(parts)), **arrays)
     _DECOMP_MEMO[key] = parts
     return parts
 
@@ -174,19 +174,19 @@ _SDF_MEMO: dict = {}
 
 def _sdf_cached(key, mesh, pitch, pad) -> SignedDistance:
     """In memory per process, on disk across processes (:mod:`toolkit.diskcache`)."""
-    from . import diskcache
+    from .diskcache import key as cache_key, read as cache_read, write as cache_write
 
     k = (key, pitch, pad)
     if k not in _SDF_MEMO:
         if len(_SDF_MEMO) > 16:
             _SDF_MEMO.clear()
-        name = diskcache.key("sdf", key, pitch, pad, SDF_ERROR_PITCHES)
-        hit = diskcache.read("sdf", name)
+        name = cache_key("sdf", key, pitch, pad, SDF_ERROR_PITCHES)
+        hit = cache_read("sdf", name)
         if hit is not None:
             sdf = SignedDistance(hit["lo"], float(hit["pitch"]), hit["values"], float(hit["pad"]), hit["outer"])
         else:
             sdf = _build_sdf(mesh, pitch, pad)
-            diskcache.write("sdf", name, lo=sdf.lo, pitch=np.float64(sdf.pitch), values=sdf.values, pad=np.float64(sdf.pad),
+            cache_write("sdf", name, lo=sdf.lo, pitch=np.float64(sdf.pitch), values=sdf.values, pad=np.float64(sdf.pad),
                             outer=sdf.outer)
         _SDF_MEMO[k] = sdf
     return _SDF_MEMO[k]

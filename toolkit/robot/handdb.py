@@ -77,15 +77,14 @@ def hand_database(urdf: str, side: str, seed: int = 0) -> HandDatabase:
     keyed by the URDF's content and the sampling's parameters) when it holds it."""
     from scipy.spatial import cKDTree
 
-    from .. import diskcache
+    from ..diskcache import file_hash, key, read, write
     from .urdf import resolved_urdf
 
-    name = diskcache.key("handdb", diskcache.file_hash(resolved_urdf(urdf)), side, seed, PER_FINGER, COMBINATIONS,
-                         D_MIN_M, D_MIN_INDEX_MIDDLE_M, FINGERS)
-    hit = diskcache.read("handdb", name)
+    name = key("handdb", file_hash(resolved_urdf(urdf)), side, seed, PER_FINGER, COMBINATIONS, D_MIN_M, D_MIN_INDEX_MIDDLE_M, FINGERS)
+    hit = read("handdb", name)
     if hit is None:
         hit = _sample_database(urdf, side, seed)
-        diskcache.write("handdb", name, **hit)
+        write("handdb", name, **hit)
     P, Z = hit["points"], hit["pads"]
     return HandDatabase(side, hit["fingers"], P, Z, cKDTree(triangle_features(P, Z)))
 
