@@ -216,3 +216,20 @@ def test_clearance_prefilter_keeps_every_violation(kin):
         assert np.allclose(pen, every[rows], atol=1e-12)
         found += len(rows) > 0
     assert found >= 10
+
+
+def test_batched_palm_penetration_agrees_with_the_pose_by_pose_reading(kin):
+    """The kernel that scores palm goals (rigid_penetration_batch) against rigid_penetration,
+    which reads the same spheres through the numpy path, on poses in and around the object."""
+    from scipy.spatial.transform import Rotation
+
+    kin.update(kin.clip(np.zeros(kin.nq)))
+    centre = np.array([0.0, 0.55, 0.3])
+    cl = _clearance(kin, centre)
+    rng = np.random.default_rng(2)
+    R = Rotation.random(200, random_state=3).as_matrix()
+    t = centre + rng.normal(scale=0.08, size=(200, 3))
+    batch = cl.rigid_penetration_batch(R, t)
+    one = np.array([cl.rigid_penetration(np.block([[R[i], t[i][:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])) for i in range(200)])
+    assert np.allclose(batch, one, atol=1e-12)
+    assert (batch > 0).sum() > 50 and (batch == 0).sum() > 5

@@ -147,4 +147,38 @@ def clearance_rows(M, spheres, bounds, values, params):
     return rows[:count], pen[:count], A[:count]
 
 
-__all__ = ["clearance_rows", "sdf_query"]
+@njit(cache=True, nogil=True)
+def deepest_violation(R, t, spheres, values, params):
+    """(m,) per pose (``R`` (m, 3, 3), ``t`` (m, 3)): the deepest violation (>= 0) of the
+    spheres ``spheres`` (rows as :func:`clearance_rows`'s, centres in the posed frame; the
+    link column is not read), against the object and the table, with the same ``values``
+    and ``params``."""
+    clearance = params[0]
+    has_sdf = params[1] > 0
+    table_z = params[2]
+    has_table = params[3] > 0
+    lo = params[4:7]
+    pitch = params[7]
+    m = R.shape[0]
+    out = np.zeros(m)
+    g = np.empty(3)
+    for n in range(m):
+        worst = 0.0
+        for s in range(spheres.shape[0]):
+            sx, sy, sz = spheres[s, 0], spheres[s, 1], spheres[s, 2]
+            cx = R[n, 0, 0] * sx + R[n, 0, 1] * sy + R[n, 0, 2] * sz + t[n, 0]
+            cy = R[n, 1, 0] * sx + R[n, 1, 1] * sy + R[n, 1, 2] * sz + t[n, 1]
+            cz = R[n, 2, 0] * sx + R[n, 2, 1] * sy + R[n, 2, 2] * sz + t[n, 2]
+            if has_sdf and spheres[s, 5] > 0:
+                p = spheres[s, 4] - _read(values, lo, pitch, cx, cy, cz, g)
+                if p > worst:
+                    worst = p
+            if has_table:
+                p = spheres[s, 3] + clearance - (cz - table_z)
+                if p > worst:
+                    worst = p
+        out[n] = worst
+    return out
+
+
+__all__ = ["clearance_rows", "deepest_violation", "sdf_query"]

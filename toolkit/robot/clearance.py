@@ -186,10 +186,12 @@ class Clearance:
 
     def rigid_penetration_batch(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
         """:meth:`rigid_penetration` for m palm poses (rotations (m, 3, 3), positions (m, 3))."""
-        C = np.einsum("mij,kj->mki", R, self._rigid_centres) + t[:, None]
-        m, k = C.shape[:2]
-        pen, _ = self.penetration(C.reshape(-1, 3), np.tile(self._rigid_rows, m))
-        return pen.reshape(m, k).max(axis=1) if k else np.zeros(m)
+        from ..kernels import deepest_violation
+
+        if not len(self._rigid_rows):
+            return np.zeros(len(R))
+        return deepest_violation(np.ascontiguousarray(R, dtype=float), np.ascontiguousarray(t, dtype=float),
+                                 self._kernel_rigid, self._kernel_grid, self._kernel_params)
 
     def rigid_penetration(self, T_palm: np.ndarray) -> float:
         """Deepest violation of the palm, hand support and wrist spheres with the palm at
@@ -236,6 +238,9 @@ class Clearance:
         self._kernel_spheres = np.ascontiguousarray(np.column_stack(
             [self.centres, self.radii, self.object_need, self.object_ok.astype(float), self.sphere_link.astype(float)]))
         self._kernel_bounds = np.ascontiguousarray(np.column_stack([self._bound_c, self._bound_r]))
+        rigid = self._kernel_spheres[self._rigid_rows].copy()  # the palm-fixed spheres, centres in the palm frame
+        rigid[:, :3] = self._rigid_centres
+        self._kernel_rigid = np.ascontiguousarray(rigid)
         self._kernel_grid = sdf.values if sdf is not None else np.zeros((2, 2, 2))
         self._kernel_params = np.array([
             self.clearance_m, float(sdf is not None), self.table_z if self.table_z is not None else 0.0,
