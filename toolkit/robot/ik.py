@@ -395,7 +395,7 @@ class AnalyticPalmLM(_Solver):
             "per start): for every start, for all but a side's first (most often the answer; the stage's "
             "check of the candidate catches a folded one, and it is not counted in max_restarts), or never",
         )
-        max_restarts: int = Field(6, ge=1, description="starts per side")
+        max_restarts: int = Field(10, ge=1, description="starts per side")
         time_budget_s: float = Field(1.0, gt=0, description="per side and query")
 
     def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
