@@ -70,3 +70,13 @@ def test_bench_e2e_counts_every_query_and_reports_the_sets_apart():
     assert summary["all"]["queries"] == 3 and summary["generated"]["queries"] == 2
     bad = CliRunner().invoke(app, ["bench", "e2e", "--per", "shape"])
     assert bad.exit_code == 2 and "--per" in bad.output
+
+
+def test_bench_e2e_times_a_cold_process_apart_from_its_query():
+    res = CliRunner().invoke(app, ["bench", "e2e", "--objects", "package", "--generated", "0", "--seeds", "1",
+                                   "--stages", "contacts", "--cold", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    (row,) = json.loads(res.stdout)
+    assert row["set"] == "catalog" and row["queries"] == 1 and row["fc"] == 1
+    # a fresh interpreter imports the toolkit and its libraries: that is start-up, not the query
+    assert 100.0 < row["cold_startup_ms"] < 60_000.0
