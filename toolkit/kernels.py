@@ -71,10 +71,22 @@ def sdf_query(values, lo, pitch, pts):
     return d, grad
 
 
-#: columns of ``clearance_rows``'s sphere table and entries of its parameter vector (few
-#: arguments: numba's dispatcher checks each argument's type on every call)
-SPHERE_X, SPHERE_R, SPHERE_NEED, SPHERE_OBJECT, SPHERE_LINK = 0, 3, 4, 5, 6
-PARAM_CLEARANCE, PARAM_HAS_SDF, PARAM_TABLE_Z, PARAM_HAS_TABLE, PARAM_LO, PARAM_PITCH = 0, 1, 2, 3, 4, 7
+@njit(cache=True, nogil=True)
+def _depth(spheres, s, cx, cy, cz, values, params, g):
+    """How far sphere ``s`` (a row of the sphere table below), centred at (cx, cy, cz), is inside
+    its clearance (>= 0; 0 when clear): the object's or the table's depth, whichever is larger
+    (the object's on a tie), its outward direction left in ``g`` when > 0."""
+    p = 0.0
+    if params[1] > 0 and spheres[s, 5] > 0:
+        d = spheres[s, 4] - _read(values, params[4:7], params[7], cx, cy, cz, g)
+        if d > 0:
+            p = d
+    if params[3] > 0:
+        d = spheres[s, 3] + params[0] - (cz - params[2])
+        if d > p:
+            p = d
+            g[0], g[1], g[2] = 0.0, 0.0, 1.0
+    return p
 
 
 @njit(cache=True, nogil=True)
@@ -84,8 +96,9 @@ def clearance_rows(M, spheres, bounds, values, params):
     link (m, 6: linear, angular; with the distance's gradient d pointing out, the lever l from
     the link origin to the centre: -d and d x l).
 
-    ``spheres`` (m, 7): centre in its link's frame, radius, the distance it needs from the
-    object, whether the object counts for it (0 exempts it), its link's index.  ``bounds``
+    ``spheres`` (m, 7; few arguments: numba's dispatcher checks each one's type on every
+    call): centre in its link's frame, radius, the distance it needs from the object,
+    whether the object counts for it (0 exempts it), its link's index.  ``bounds``
     (l, 4): per link a bounding sphere (centre in the link frame, radius): the spheres of a
     link whose bounding sphere keeps its clearance from the object and the table are
     skipped.  ``values``: the object's distance grid; ``params``: clearance, has an object
@@ -123,19 +136,9 @@ def clearance_rows(M, spheres, bounds, values, params):
         cx = M[li, 0, 0] * sx + M[li, 0, 1] * sy + M[li, 0, 2] * sz + M[li, 0, 3]
         cy = M[li, 1, 0] * sx + M[li, 1, 1] * sy + M[li, 1, 2] * sz + M[li, 1, 3]
         cz = M[li, 2, 0] * sx + M[li, 2, 1] * sy + M[li, 2, 2] * sz + M[li, 2, 3]
-        p = 0.0
-        d0 = d1 = d2 = 0.0
-        if has_sdf and spheres[s, 5] > 0:
-            d = _read(values, lo, pitch, cx, cy, cz, g)
-            if spheres[s, 4] - d > 0:
-                p = spheres[s, 4] - d
-                d0, d1, d2 = g[0], g[1], g[2]
-        if has_table:
-            pt = spheres[s, 3] + clearance - (cz - table_z)
-            if pt > p:
-                p = pt
-                d0, d1, d2 = 0.0, 0.0, 1.0
+        p = _depth(spheres, s, cx, cy, cz, values, params, g)
         if p > 0:
+            d0, d1, d2 = g[0], g[1], g[2]
             rows[count] = s
             pen[count] = p
             lx, ly, lz = cx - M[li, 0, 3], cy - M[li, 1, 3], cz - M[li, 2, 3]
@@ -153,12 +156,6 @@ def deepest_violation(R, t, spheres, values, params):
     spheres ``spheres`` (rows as :func:`clearance_rows`'s, centres in the posed frame; the
     link column is not read), against the object and the table, with the same ``values``
     and ``params``."""
-    clearance = params[0]
-    has_sdf = params[1] > 0
-    table_z = params[2]
-    has_table = params[3] > 0
-    lo = params[4:7]
-    pitch = params[7]
     m = R.shape[0]
     out = np.zeros(m)
     g = np.empty(3)
@@ -169,14 +166,7 @@ def deepest_violation(R, t, spheres, values, params):
             cx = R[n, 0, 0] * sx + R[n, 0, 1] * sy + R[n, 0, 2] * sz + t[n, 0]
             cy = R[n, 1, 0] * sx + R[n, 1, 1] * sy + R[n, 1, 2] * sz + t[n, 1]
             cz = R[n, 2, 0] * sx + R[n, 2, 1] * sy + R[n, 2, 2] * sz + t[n, 2]
-            if has_sdf and spheres[s, 5] > 0:
-                p = spheres[s, 4] - _read(values, lo, pitch, cx, cy, cz, g)
-                if p > worst:
-                    worst = p
-            if has_table:
-                p = spheres[s, 3] + clearance - (cz - table_z)
-                if p > worst:
-                    worst = p
+            worst = max(worst, _depth(spheres, s, cx, cy, cz, values, params, g))
         out[n] = worst
     return out
 
