@@ -604,8 +604,8 @@ def _e2e_row(set_name: str, name: str, r) -> dict:
 
 
 def _e2e_summary(label: str, qs: list[dict], startup_ms: list[float]) -> dict:
-    def stats(key: str, rows=qs) -> tuple[float, float, float]:
-        v = np.array([q[key] for q in rows], float)
+    def stats(key: str) -> tuple[float, float, float]:
+        v = np.array([q[key] for q in qs], float)
         if not len(v):
             return (float("nan"),) * 3
         return float(np.median(v)), float(np.percentile(v, 90)), float(v.max())

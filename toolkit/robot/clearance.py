@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..linalg import cross3
 from ..mesh import SignedDistance
 from ..tolerances import DISTAL_SINK_M
 from .description import SIDES

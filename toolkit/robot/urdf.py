@@ -67,8 +67,11 @@ def example_robot_data_dir() -> Path:
 
 
 def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    d = Path(base) / "bimanual-grasp-toolkit" / "urdf"
+    """The toolkit's cache folder for URDFs (:mod:`toolkit.diskcache`), else one in the temp dir:
+    PyBullet and pinocchio need the resolved file, so it must be written somewhere."""
+    from ..diskcache import cache_dir
+
+    d = cache_dir("urdf")
     try:
         d.mkdir(parents=True, exist_ok=True)
         if os.access(d, os.W_OK):
