@@ -96,20 +96,24 @@ def _clearance(kin, centre, side="right"):
     return Clearance(kin, side, SignedDistance.from_mesh(mesh), centre[2] - 0.2, load_robot_model().touch_links[side])
 
 
+def _home_and_clearance(kin):
+    """The robot's home (kinematics order) and the right side's clearance of a ball 9 cm
+    below its palm there."""
+    from toolkit.robot.kinematics import RobotJoints
+    from toolkit.robot.urdf import load_robot_model
+
+    model = load_robot_model()
+    q0 = RobotJoints.create(model, kin).to_kin(model.home)
+    kin.update(q0)
+    palm = kin.frame_pose(kin.palm_frames["right"])[0]
+    return q0, _clearance(kin, palm + [0.0, 0.0, -0.09])
+
+
 def test_clearance_jacobian_matches_finite_differences(kin):
     dofs = kin.side_dofs["right"]
     rng = np.random.default_rng(3)
     # push the hand into the object until some rows are active
-    from toolkit.robot.urdf import load_robot_model
-
-    model = load_robot_model()
-    q0 = np.zeros(kin.nq)
-    names = list(kin.joint_names)
-    for i, n in enumerate(model.joint_names):
-        q0[names.index(n)] = model.home[i]
-    kin.update(q0)
-    palm = kin.frame_pose(kin.palm_frames["right"])[0]
-    cl = _clearance(kin, palm + [0.0, 0.0, -0.09])
+    q0, cl = _home_and_clearance(kin)
     best = None
     for _ in range(200):
         q = q0.copy()
@@ -193,16 +197,7 @@ def test_clearance_prefilter_keeps_every_violation(kin):
     """The kernel skips the spheres of links whose bounding sphere is clear: over random
     configurations near the object it reports exactly the spheres a reading of every sphere finds."""
     dofs = kin.side_dofs["right"]
-    from toolkit.robot.urdf import load_robot_model
-
-    model = load_robot_model()
-    q0 = np.zeros(kin.nq)
-    names = list(kin.joint_names)
-    for i, n in enumerate(model.joint_names):
-        q0[names.index(n)] = model.home[i]
-    kin.update(q0)
-    palm = kin.frame_pose(kin.palm_frames["right"])[0]
-    cl = _clearance(kin, palm + [0.0, 0.0, -0.09])
+    q0, cl = _home_and_clearance(kin)
     rng = np.random.default_rng(11)
     found = 0
     for _ in range(60):
