@@ -43,6 +43,43 @@ def test_track_starts_and_stops_at_rest():
     assert np.abs(vs[:, 1]).max() == pytest.approx(1.0, abs=1e-6)  # nominal speed in the middle
 
 
+def _opposed_grasp():
+    """Three fingertips on each of two opposite faces (x = -+0.1), pressing along +-x; each
+    finger's Jacobian 0.1 m per rad on three of its joints: 0.7 N m gives 7 N per axis."""
+    pts = np.array([[-0.1, 0, 0.03], [-0.1, 0.03, -0.02], [-0.1, -0.03, -0.02],
+                    [0.1, 0, 0.03], [0.1, 0.03, -0.02], [0.1, -0.03, -0.02]])
+    inward = np.array([[1.0, 0, 0]] * 3 + [[-1.0, 0, 0]] * 3)
+    return pts, inward, [0.1 * np.eye(3, 4) for _ in range(6)]
+
+
+def test_holding_margin_is_what_the_friction_and_the_torque_allow():
+    """Each fingertip presses at most 7 N and carries at most mu times that upwards: six carry
+    6 * 0.4 * 7 = 16.8 N, 1.71 weights of 1 kg (margin along -z 0.71), a push upwards adds the
+    weight (2.71); the margin scales with 1 / mass and is the shortfall when the weight alone is
+    too much; a lower torque limit or friction never resists more."""
+    from toolkit.robot.grip import holding_margin
+
+    pts, inward, jac = _opposed_grasp()
+    w = 9.81
+    h = holding_margin(pts, inward, np.zeros(3), 1.0, 0.4, jac, 0.7, 1.0)
+    assert h.per_direction["-z"] == pytest.approx(16.8 / w - 1, rel=1e-6)
+    assert h.per_direction["+z"] == pytest.approx(16.8 / w + 1, rel=1e-6)
+    assert h.gravity == pytest.approx(16.8 / w, rel=1e-6)
+    assert h.margin == min(h.per_direction.values()) and h.worst_direction == min(h.per_direction, key=h.per_direction.get)
+    assert h.passes(1.0, 0.5) and not h.passes(2.0, 0.5) and not h.passes(1.0, h.margin + 0.01)
+    half = holding_margin(pts, inward, np.zeros(3), 0.5, 0.4, jac, 0.7, 1.0)
+    assert half.gravity == pytest.approx(2 * h.gravity, rel=1e-6)
+    heavy = holding_margin(pts, inward, np.zeros(3), 2.0, 0.4, jac, 0.7, 1.0)
+    assert heavy.worst_direction == "-z" and heavy.margin < 0
+    assert heavy.margin == pytest.approx(16.8 / (2 * w) - 1, rel=1e-6)
+    for weaker in (holding_margin(pts, inward, np.zeros(3), 1.0, 0.2, jac, 0.7, 1.0),
+                   holding_margin(pts, inward, np.zeros(3), 1.0, 0.4, jac, 0.35, 1.0)):
+        assert all(weaker.per_direction[d] <= h.per_direction[d] + 1e-9 for d in h.per_direction)
+    doc = h.to_json()
+    assert set(doc) == {"margin", "worst_direction", "torque_limit_nm", "min_normal_n"}
+    assert doc["worst_direction"] in ([1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0])
+
+
 def test_balanced_forces_carry_the_weight_inside_the_cones():
     # six contacts around the equator of a unit-ish sphere, weight 5 N
     ang = np.linspace(0.0, 2 * np.pi, 7)[:-1]
@@ -106,7 +143,8 @@ def _joints(world) -> RobotJoints:
 def execute(world, path, mass_kg: float, friction: float = 0.4, controller: str = "balanced_grip", rng=None,
             record: bool = False, **cfg) -> ExecutionResult:
     """The grasp run by a controller as the execute stage runs it (the grip planned with the
-    object's own friction)."""
+    object's own friction); no disturbance test unless asked for."""
+    cfg.setdefault("disturbance_fraction", 0.0)
     c = CONTROLLER.build({"name": controller, **cfg})
     return c.execute(world, np.atleast_2d(path), mass_kg=mass_kg, friction=friction, assumed_mu=friction,
                      kinematics=_joints(world), record=record, rng=rng)
@@ -158,11 +196,13 @@ def test_execute_rejects_bad_input():
 
 
 def test_an_object_that_topples_while_settling_is_reported_not_at_rest():
-    """A tall thin slab standing on its narrow end falls over during the settle: the execution
-    says so (the grasp was planned on the standing pose), and a box that rests is not flagged."""
+    """A tall thin slab standing on its narrow end, tilted 26 deg (its centre of mass 8 cm past
+    the edge it stands on: more than the support's 5 cm rolling resistance holds), falls over
+    during the settle: the execution says so (the grasp was planned on the standing pose), and
+    a box that rests is not flagged."""
     import trimesh
 
-    slab = trimesh.creation.box([0.3, 0.02, 0.4], transform=_at([0.0, 0.55, 0.3]) @ trimesh.transformations.rotation_matrix(0.25, [1, 0, 0]))
+    slab = trimesh.creation.box([0.3, 0.02, 0.4], transform=_at([0.0, 0.55, 0.3]) @ trimesh.transformations.rotation_matrix(0.45, [1, 0, 0]))
     with World() as w:
         w.load_object(slab, support=True, interior=False)
         ex = execute(w, w.model.home[None], mass_kg=1.0, settle_s=0.5, hold_s=0.0)
@@ -316,11 +356,11 @@ def _query(obj, pipe, stages, session):
     return _Query(obj, pipe, 0, stages, default_description(), False, session, time.perf_counter())
 
 
-def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
-    """Before planning, an IK solution whose fingertips cannot carry the weight with the rated
-    torque is skipped (at most screen_max_skips times); they are kept for the end of the search,
-    which plans them by torque, least first, and executes the first with a path, unless a grasp
-    was executed.
+def test_holding_screen_refuses_grips_the_fingers_cannot_carry(planned):
+    """Before planning, an IK solution whose holding margin fails the thresholds is refused and
+    never executed (the default); with search.execute_unholdable at most screen_max_skips times,
+    and they are kept for the end of the search, which plans them by margin, largest first,
+    and executes the first with a path, unless a grasp was executed.
     The rugby ball's own mass passes; 40 kg does not."""
     import dataclasses
 
@@ -333,22 +373,27 @@ def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
     cand = Candidate(res.grasp).with_ik(out)
     stages = ("contacts", "ik", "plan", "execute")
     # no other IK solutions of the same contacts here: the fallback's order is what is tested
-    pipe = resolve_pipeline({"search": {"screen_max_skips": 2, "ik_alternatives": 0}})
+    pipe = resolve_pipeline({"search": {"screen_max_skips": 2, "ik_alternatives": 0, "execute_unholdable": True}})
     with Session() as session:
         light = _query(obj, pipe, stages, session)
         assert not light.skip_unheld(cand)
         assert light.fallbacks == [] and "holding" not in light.result.notes
-        light_tau = session.holding_torque(q, 0.4)
+        never = _query(dataclasses.replace(obj, mass_kg=40.0), resolve_pipeline({"search": {"screen_max_skips": 2}}),
+                       stages, session)
+        assert all(never.skip_unheld(cand) for _ in range(4))  # the default: refused every time, no cap
+        assert never.try_fallback() is None and "none is executed" in never.result.notes["holding"]
         heavy = _query(dataclasses.replace(obj, mass_kg=40.0), pipe, stages, session)
         result = heavy.result
         assert heavy.skip_unheld(cand) and heavy.skip_unheld(cand)
         assert not heavy.skip_unheld(cand)  # the cap: the next solution goes on
-        (tau, _, kept), second = heavy.fallbacks
-        assert tau == pytest.approx(40.0 / obj.mass_kg * light_tau, rel=1e-3)
+        (neg_margin, _, kept), second = heavy.fallbacks
+        h = session.holding_margin(q, 0.4, heavy.hold.limit_nm, heavy.hold.req.min_normal_n)
+        assert neg_margin == -h.margin and h.margin < 0 and h.worst_direction == "-z"  # the weight alone is too much
         assert kept is cand and kept.grasp is res.grasp
-        assert "2 IK solution(s) skipped" in result.notes["holding"]
-        # the end of a search with nothing executed: the kept solutions are planned in the order of
-        # their torque until one has a path, which is executed (here the first has none)
+        assert "2 IK solution(s) refused" in result.notes["holding"]
+        tau = neg_margin
+        # the end of a search with nothing executed: the kept solutions are planned by their margin,
+        # largest first, until one has a path, which is executed (here the first has none)
         cand2 = Candidate(res.grasp).with_ik(IKOutcome(q=q + 0.0, max_error_m=0.001, iterations=1))
         heavy.fallbacks = [(tau, 1, cand), (0.5 * tau, 2, cand2)]
         ran = []
@@ -366,7 +411,7 @@ def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
         heavy.fallbacks = [(tau, 1, cand), (2 * tau, 2, cand2)]
         heavy.plan_and_execute = lambda c: ran.append(c) or False  # no path for either
         assert heavy.try_fallback() is res.grasp
-        assert ran == [cand, cand2] and result.ik["q"] == [float(v) for v in q]  # reported: the least torque
+        assert ran == [cand, cand2] and result.ik["q"] == [float(v) for v in q]  # reported: the largest margin
         heavy.fallbacks, heavy.stop = [(tau, 1, cand)], True  # something was executed: nothing to do
         assert heavy.try_fallback() is None and len(ran) == 2
         heavy_obj = dataclasses.replace(obj, mass_kg=40.0)
@@ -377,9 +422,11 @@ def test_holding_screen_skips_grips_the_fingers_cannot_carry(planned):
 
 
 @pytest.mark.slow
-def test_a_grasp_too_heavy_for_the_fingers_is_executed_last_and_not_lifted(planned):
-    """A 40 kg rugby ball: every IK solution fails the holding screen; after the cap the search
-    goes on, and the grasp executed is reported (its grasp, IK and plan) with its verdict."""
+def test_a_grasp_too_heavy_for_the_fingers_is_never_executed_unless_asked(planned):
+    """A 40 kg rugby ball: every IK solution fails the holding screen.  By default none is
+    executed (failed at execution, no execution record, the margin reported); with
+    execute_unholdable, after the cap the search goes on, and the grasp executed is reported
+    (its grasp, IK and plan) with its verdict."""
     import dataclasses
 
     from toolkit.pipeline import resolve_pipeline
@@ -388,8 +435,12 @@ def test_a_grasp_too_heavy_for_the_fingers_is_executed_last_and_not_lifted(plann
 
     obj, res = planned
     heavy = dataclasses.replace(obj, mass_kg=40.0)
-    out = run_query(heavy, resolve_pipeline({"search": {"screen_max_skips": 1}}), seed=res.seed, stages="execute")
-    assert "1 IK solution(s) skipped" in out.notes["holding"]
+    refused = run_query(heavy, resolve_pipeline({"search": {"max_candidates": 3}}), seed=res.seed, stages="execute")
+    assert refused.failed_stage == "execution" and refused.execution is None and refused.timings.execution == 0
+    assert "none is executed" in refused.notes["holding"] and refused.holding["margin"] < 0
+    out = run_query(heavy, resolve_pipeline({"search": {"screen_max_skips": 1, "execute_unholdable": True}}),
+                    seed=res.seed, stages="execute")
+    assert "1 IK solution(s) refused" in out.notes["holding"]
     assert out.failed_stage == "execution" and not out.execution["lifted"]
     assert out.holding_torque_nm > CONTROLLER.build("balanced_grip").finger_torque_limit_nm()
     assert out.plan["success"] and np.allclose(out.plan["waypoints"][-1], out.ik["q"])
@@ -409,21 +460,22 @@ def test_every_controller_executes_a_planned_grasp_reproducibly(world, planned, 
     runs = [execute(world, path, mass_kg=obj.mass_kg, controller=name, hold_s=0.3) for _ in range(2)]
     for out in runs:
         assert isinstance(out, ExecutionResult)
-        assert out.lifted == (out.failure is None) == (out.reason == "")
-        assert out.held <= out.lifted or out.failure in (Failure.NOT_RAISED, Failure.ON_SUPPORT, Failure.PALMS_CANNOT_LIFT)
+        assert out.held == (out.failure is None) == (out.reason == "")
+        assert out.held <= out.lifted
         assert set(out.phases) >= {"settle", "approach", "grip", "lift"}
         assert p.getBasePositionAndOrientation(world.object_id, physicsClientId=world.client) == static_pose
         assert p.getPhysicsEngineParameters(physicsClientId=world.client)["gravityAccelerationZ"] == 0.0
     a, b = runs  # the same verdict; Bullet's contact caches leave micrometres between two runs
-    assert (a.lifted, a.failure, a.grip) == (b.lifted, b.failure, b.grip)
+    assert (a.lifted, a.held, a.failure, a.grip) == (b.lifted, b.held, b.failure, b.grip)
     assert abs(a.lift_height_m - b.lift_height_m) < 1e-3 and abs(a.object_displacement_m - b.object_displacement_m) < 1e-3
     controller = CONTROLLER.build(name)
     limit = controller.finger_torque_limit_nm()
     assert 0 < limit <= 15.0  # within the URDF's finger effort
-    grip = plan_grip(_joints(world), controller.grip_params(0.4), q, world.object_mesh,
-                     np.asarray(world.object_mesh.center_mass), obj.mass_kg, np.full(world.model.n, 5.0))
+    grip = controller.grip_fn(_joints(world), 0.4)(q, world.object_mesh, np.asarray(world.object_mesh.center_mass),
+                                                   obj.mass_kg, np.full(world.model.n, 5.0))
     assert a.grip == grip.mode and np.all(grip.force_limit <= max(limit, 5.0) + 1e-9)
-    expected = {"balanced_grip": "balanced", "equal_grip": "equal"}.get(name)  # the rugby ball's LP is feasible
+    # the rugby ball's LP is feasible
+    expected = {"balanced_grip": "balanced", "equal_grip": "equal", "squeeze_offset": "offset"}.get(name)
     assert expected is None or grip.mode == expected
 
 
@@ -490,13 +542,42 @@ def test_one_hands_contacts_removed_is_not_lifted(world, planned):
 
 
 @pytest.mark.slow
-def test_test_wrenches_are_applied_and_held(world, planned):
+def test_a_grasp_the_holding_margin_proves_unholdable_slips(world, planned):
+    """The rugby-ball grasp at its own 0.44 kg resists more than twice its weight along every
+    axis and holds through every push; at 3 kg the linear program finds no forces that carry
+    the weight with 0.7 N m per finger joint, and in physics the ball slips, whatever the
+    controller."""
+    from toolkit.robot.grip import grasp_holding_margin
+
+    obj, res = planned
+    q = np.array(res.ik["q"])
+    robot = _joints(world)
+    light = grasp_holding_margin(robot, q, world.object_mesh, obj.mass_kg, 0.4, 0.7, 1.0)
+    heavy = grasp_holding_margin(robot, q, world.object_mesh, 3.0, 0.4, 0.7, 1.0)
+    assert light.margin > 2.0 and heavy.margin < 0 and heavy.worst_direction == "-z"
+    path = approach_path(world, q)
+    held = execute(world, path, mass_kg=obj.mass_kg, controller="squeeze_offset", disturbance_fraction=0.5)
+    assert held.held and held.disturbance["directions_held"] == 6, held.reason
+    for name in CONTROLLER.names():
+        out = execute(world, path, mass_kg=3.0, controller=name, hold_s=0.5)
+        assert not out.held and out.failure is Failure.SLIPPED, (name, out.reason)
+
+
+@pytest.mark.slow
+def test_the_disturbance_test_pushes_a_held_object_along_each_axis(world, planned):
+    """The rugby ball (holding margin near 3 weights) keeps every push of half its weight, and
+    loses one of six weights; no test when the fraction is 0."""
     obj, res = planned
     path = approach_path(world, np.array(res.ik["q"]))
-    out = execute(world, path, mass_kg=obj.mass_kg, test_wrenches=True, test_force_fraction=0.3, rng=np.random.default_rng(1))
-    assert sorted(out.wrenches) == sorted(["+fx", "-fx", "+fy", "-fy", "+fz", "-fz", "+tx", "-tx", "+ty", "-ty", "+tz", "-tz"])
-    assert out.wrenches != ["+fx", "-fx", "+fy", "-fy", "+fz", "-fz", "+tx", "-tx", "+ty", "-ty", "+tz", "-tz"]
-    assert out.lifted, out.reason
+    out = execute(world, path, mass_kg=obj.mass_kg, disturbance_fraction=0.5)
+    assert out.held, out.reason
+    d = out.disturbance
+    assert d["directions"] == 6 and d["directions_held"] == 6 and list(d["slip_m"]) == ["+x", "-x", "+y", "-y", "+z", "-z"]
+    assert d["max_slip_m"] < 0.02 and d["fraction_of_weight"] == 0.5
+    assert out.phases["disturbance"] == pytest.approx(out.phases["hold"] + 6 * 0.5, abs=0.02)
+    strong = execute(world, path, mass_kg=obj.mass_kg, disturbance_fraction=6.0)
+    assert strong.held and strong.disturbance["directions_held"] < 6 and strong.disturbance["max_slip_m"] > 0.02
+    assert execute(world, path, mass_kg=obj.mass_kg, hold_s=0.2).disturbance is None
 
 
 @pytest.mark.slow

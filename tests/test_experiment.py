@@ -28,6 +28,7 @@ COLUMNS = [
     *[f"t_{s}_ms" for s in TIMINGS],
     "slices_right", "slices_left", "triplets_right", "triplets_left", "pairs_tested", "fc_pairs", "ik_calls",
     "n_points", "error", "cloud", "approach", "slicer", "sampler", "pairing", "metric", "ik",
+    "holding_margin", "holding_worst", "held", "directions_held", "disturbance_held", "max_slip_m",
 ]
 
 
@@ -484,7 +485,8 @@ def test_quick_experiment_end_to_end(tmp_path):
 
 def test_report_tables_show_the_stages_that_ran():
     """The report's tables have the path and lift columns (and the planning time) only when
-    those stages ran, in Markdown and LaTeX alike, cells in the header's order."""
+    those stages ran, in Markdown and LaTeX alike, cells in the header's order; the median
+    holding margin (Markdown only) when IK ran."""
     from toolkit.report import ALL, SUMMARY_COLUMNS, _columns, _md_table, _tex_table
 
     base = dict.fromkeys(SUMMARY_COLUMNS)
@@ -492,14 +494,15 @@ def test_report_tables_show_the_stages_that_ran():
                 t_contacts_ms_mean=12.0, t_ik_ms_median=3.0, t_total_ms_mean=40.0)
     ik_only = dict(base)
     planned = dict(base, path_pct=66.7, t_planning_ms_median=123.4)
-    lifted = dict(planned, lift_pct=50.0)
-    for row, heads in ((ik_only, []), (planned, ["path % of IK", "planning ms (median)"]),
-                       (lifted, ["path % of IK", "lift % of path", "planning ms (median)"])):
+    lifted = dict(planned, lift_pct=50.0, held_pct=50.0, disturbance_pct=100.0)
+    executed = ["path % of IK", "lift % of path", "held % of path", "pushes held % of held", "planning ms (median)"]
+    for row, heads in ((ik_only, []), (planned, ["path % of IK", "planning ms (median)"]), (lifted, executed)):
         md = _md_table([row], _columns([row])).splitlines()
         head = [c.strip() for c in md[0].strip("|").split("|")]
         cells = [c.strip() for c in md[2].strip("|").split("|")]
-        assert len(head) == len(cells) == 10 + len(heads)
-        for h in ("path % of IK", "lift % of path", "planning ms (median)"):
+        assert len(head) == len(cells) == 11 + len(heads)
+        assert "holding margin (median)" in head
+        for h in executed:
             assert (h in head) == (h in heads)
         if "planning ms (median)" in head:
             assert cells[head.index("planning ms (median)")] == "123.4"

@@ -139,8 +139,8 @@ def test_bench_plan_prints_the_plan_stage_figures():
 
 
 def test_bench_plan_execute_reports_lifts_and_the_execution_speed():
-    """--execute adds the lifts (holdable, lifted, lifted of holdable) and the execution's
-    real-time factor, which the issue's speed target (at least 2x) is read from."""
+    """--execute adds the lifts (holdable, lifted, held, lifted of holdable, every push held) and
+    the execution's real-time factor, which the issue's speed target (at least 2x) is read from."""
     from typer.testing import CliRunner
 
     from toolkit.cli import app
@@ -150,6 +150,7 @@ def test_bench_plan_execute_reports_lifts_and_the_execution_speed():
     rows = json.loads(res.stdout)
     for r in rows:
         assert r["lifted_of_holdable"] <= r["holdable"] <= r["planned"] and r["lifted"] <= r["planned"]
+        assert r["disturbance_held"] <= r["held"] <= r["lifted"]
         if r["planned"]:
             assert 0 < r["realtime_min"] <= r["realtime_median"] < 1000
     assert rows[-1]["realtime_min"] == rows[0]["realtime_min"]
@@ -169,9 +170,10 @@ def test_bench_plan_per_query_says_where_and_why_each_query_ended():
     assert res.exit_code == 0, res.output
     (row,) = json.loads(res.stdout)
     assert row["object"] == "rugbyball" and row["seed"] == 0
-    assert (row["failed"] == "-") == row["lifted"] and row["ik"] and row["planned"]
+    assert (row["failed"] == "-") == row["held"] and row["ik"] and row["planned"]
     assert row["path_rad"] > 0 and row["realtime"] > 0 and 0 < row["holding_torque_nm"] < 0.7
-    if row["lifted"]:
+    assert row["holding_margin"] >= 0.5 and 0 <= row["directions_held"] <= 6
+    if row["held"]:
         assert row["reason"] == "-"
     # a query that failed at the plan: its planning note, then the holding screen's
     r = GraspResult.start(load_object("rugbyball"), 3, ("contacts", "ik", "plan", "execute"))

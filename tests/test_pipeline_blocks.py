@@ -42,7 +42,7 @@ def test_planner_and_controller_blocks_are_validated_for_robot_stages():
                          validate_robot=True)
     assert p.config("planner").time_limit_s == 2.0
     c = p.config("controller")
-    assert c.name == "balanced_grip" and c.hold_s == 1.0  # parameters alone update the default controller
+    assert c.name == "squeeze_offset" and c.hold_s == 1.0  # parameters alone update the default controller
     assert p.as_dict()["controller"]["hold_s"] == 1.0
     assert resolve_pipeline({"controller": "equal_grip"}).config("controller").name == "equal_grip"
     with pytest.raises(ConfigError, match=r"pipeline\.planner.*'rrt'.*rrt_connect"):

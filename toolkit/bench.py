@@ -323,12 +323,15 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
         }
         if execute:
             # holdable: the rated finger torque can carry the weight at the executed grasp at all
-            # (holding_torque); a grasp that is not drops whatever the controller does
-            rated = pipe.build("controller").finger_torque_limit_nm()
-            held = [r for r in planned if r.holding_torque_nm is not None and r.holding_torque_nm <= rated]
+            # (holding margin >= 0); a grasp that is not drops whatever the controller does
+            executed = [r for r in planned if r.execution]
+            held = [r for r in executed if r.holding is not None and r.holding["margin"] >= 0]
             out["holdable"] = len(held)
-            out["lifted"] = sum(bool(r.execution and r.execution["lifted"]) for r in planned)
-            out["lifted_of_holdable"] = sum(bool(r.execution and r.execution["lifted"]) for r in held)
+            out["lifted"] = sum(bool(r.execution["lifted"]) for r in executed)
+            out["held"] = sum(bool(r.execution["held"]) for r in executed)
+            out["lifted_of_holdable"] = sum(bool(r.execution["lifted"]) for r in held)
+            out["disturbance_held"] = sum(bool(r.execution["disturbance"] and r.execution["disturbance"]["directions_held"]
+                                               == r.execution["disturbance"]["directions"]) for r in executed)
             # the execution's speed: simulated seconds per wall-clock second (rendering excluded)
             rt = [r.realtime_factor for r in res if r.realtime_factor is not None]
             out["realtime_min"] = float(min(rt)) if rt else float("nan")
@@ -361,7 +364,11 @@ def _query_row(name: str, r, execute: bool) -> dict:
     }
     if execute:
         out["holding_torque_nm"] = float("nan") if r.holding_torque_nm is None else float(r.holding_torque_nm)
+        out["holding_margin"] = float("nan") if r.holding is None else float(r.holding["margin"])
         out["lifted"] = bool(r.execution and r.execution["lifted"])
+        out["held"] = bool(r.execution and r.execution["held"])
+        d = r.execution and r.execution["disturbance"]
+        out["directions_held"] = int(d["directions_held"]) if d else 0
         out["realtime"] = float("nan") if r.realtime_factor is None else float(r.realtime_factor)
     why = [r.notes.get(r.failed_stage or "", "")]  # the robot stages' notes are named after them
     if "holding" in r.notes:

@@ -87,6 +87,9 @@ def grasp(
     ik: Optional[str] = typer.Option(None, "--ik", help="IK solver name"),
     planner: Optional[str] = typer.Option(None, "--planner", help="motion planner name"),
     controller: Optional[str] = typer.Option(None, "--controller", help="execution controller name"),
+    disturbance: Optional[float] = typer.Option(
+        None, "--disturbance", help="the disturbance test's push, in object weights (controller.disturbance_fraction; 0: none)"
+    ),
     stages: str = typer.Option("execute", "--stages", help="run up to and including: contacts|ik|plan|execute"),
     points: Optional[int] = typer.Option(None, "--points", help="surface samples for meshes"),
     scale: Optional[float] = typer.Option(None, "--scale", help="multiply file coordinates (0.001 for mm)"),
@@ -106,7 +109,7 @@ def grasp(
     with stdout_to_stderr(as_json):
         try:
             from .objects import load_object
-            from .pipeline import override, resolve_pipeline, stages_upto
+            from .pipeline import override, resolve_pipeline, stages_upto, with_params
             from .query import run_query
             from .robot.description import default_description
 
@@ -134,6 +137,8 @@ def grasp(
             ):
                 if name is not None:
                     pipe = override(pipe, fam, name)
+            if disturbance is not None:
+                pipe = with_params(pipe, "controller", "--disturbance", disturbance_fraction=disturbance)
             st = stages_upto(stages)
             obj = load_object(object, scale=scale, position=default_description().object_position, mass_kg=mass,
                               friction=friction)
@@ -191,13 +196,24 @@ def _print_summary(doc: dict, notes: dict | None = None) -> None:
     if ik:
         con.print(f"IK ({ik['solver']}): {'solved' if ik['success'] else 'not solved'}, largest fingertip error "
                   f"{ik['max_error_m'] * 1e3:.1f} mm, {ik['iterations']} iterations")
-    for stage in ("planning", "execution"):
+    h = g.get("holding") if g else None
+    if h:
+        axis = "xyz"[int(np.argmax(np.abs(h["worst_direction"])))]
+        sign = "+" if max(h["worst_direction"], key=abs) > 0 else "-"
+        con.print(f"holding margin: {h['margin']:.2f} object weights on top of the weight, worst along {sign}{axis} "
+                  f"({h['torque_limit_nm']:g} N m per finger joint, at least {h['min_normal_n']:g} N per fingertip)")
+    for stage in ("holding", "planning", "execution"):
         if notes and stage in notes:
             con.print(f"{stage}: {notes[stage]}")
     ex = doc.get("execution")
     if ex:
-        con.print(f"lifted: {ex['lifted']} ({ex['controller']}, {doc['object']['mass_kg']:g} kg, mu {doc['object']['friction']:g}; rise {ex['lift_height_m'] * 100:.1f} cm, object moved "
+        con.print(f"lifted: {ex['lifted']}, held: {ex['held']} ({ex['controller']}, {doc['object']['mass_kg']:g} kg, mu "
+                  f"{doc['object']['friction']:g}; rise {ex['lift_height_m'] * 100:.1f} cm, object moved "
                   f"{ex['object_displacement_m'] * 1e3:.1f} mm in the hands, held {ex['held_s']:.1f} s)")
+        d = ex.get("disturbance")
+        if d:
+            con.print(f"disturbance: {d['directions_held']} of {d['directions']} pushes of {d['fraction_of_weight']:g} "
+                      f"weights held, largest slip {d['max_slip_m'] * 1e3:.1f} mm")
     tm = doc["timings_ms"]
     con.print("times (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if v))
     con.print("counts: " + ", ".join(f"{k} {v}" for k, v in doc["counts"].items()))

@@ -151,7 +151,7 @@ class ObjectRef:
     ref: str  # as written in the file
     scale: float | None
     base_dir: str  # the experiment file's folder (relative paths)
-    kind: Literal["catalog", "file"]
+    kind: Literal["catalog", "file", "generated"]
     mass_kg: float | None = None  # the object's true mass and friction (None: the catalog's or the default)
     friction: float | None = None
     seed_label: str | None = None  # the label the trial seeds come from (default: label)
@@ -346,6 +346,7 @@ def read_yaml(path: Path) -> Any:
 # ----------------------------------------------------------------------------- objects
 def _objects(items: list[Any], base_dir: Path, where: str, check: bool, stages: tuple[str, ...]) -> tuple[ObjectRef, ...]:
     from .catalog import catalog_names
+    from .generated import parse_name
 
     names = catalog_names()
     refs: list[ObjectRef] = []
@@ -368,9 +369,12 @@ def _objects(items: list[Any], base_dir: Path, where: str, check: bool, stages: 
             kind, label = "file", p.stem
         elif spec.path in names:
             kind, label = "catalog", spec.path
+        elif parse_name(spec.path) is not None:  # a shape of toolkit bench e2e's generated set
+            kind, label = "generated", spec.path
         else:
             raise ConfigError(
-                f"{key}: {spec.path!r}: no such file ({full}) and not a catalog object; known: {', '.join(names)}"
+                f"{key}: {spec.path!r}: no such file ({full}), not a catalog object (known: {', '.join(names)}) and "
+                "not a generated shape (gen<seed>-<k>-<kind>, as toolkit bench e2e names them)"
             )
         if spec.scale is not None:
             label = f"{label}@{spec.scale:g}"

@@ -48,12 +48,16 @@ class SearchConfig(BaseModel):
         "planned before the search moves on (0: none)",
     )
     screen_holding: bool = Field(
-        True, description="with stage execute: before planning, skip IK solutions at which the fingertips cannot carry "
-        "the weight with the controller's finger torque (the search moves on; they are kept for the end)",
+        True, description="with stage execute: before planning, refuse IK solutions whose holding margin fails the "
+        "metric's thresholds (metric holding: gravity_threshold, disturbance_threshold); the search moves on",
+    )
+    execute_unholdable: bool = Field(
+        False, description="a refused solution may still be executed: after screen_max_skips refusals the screen is "
+        "off, and when the search ends without an execution the refused ones are planned, largest margin first",
     )
     screen_max_skips: int = Field(
-        5, ge=0, description="after this many skipped solutions the screen is off: the next IK solution is planned "
-        "and executed (its verdict is the physical one)",
+        5, ge=0, description="with execute_unholdable: after this many refused solutions the screen is off (the next "
+        "IK solution is planned and executed, its verdict the physical one)",
     )
 
 
@@ -67,7 +71,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "metric": {"name": "ferrari_canny"},
     "ik": {"name": "analytic"},
     "planner": {"name": "rrt_connect"},
-    "controller": {"name": "balanced_grip"},
+    "controller": {"name": "squeeze_offset"},
 }
 STRATEGY_FAMILIES = tuple(DEFAULTS)
 ROBOT_FAMILIES = ("ik", "planner", "controller")  # validated when a robot stage is run
@@ -155,6 +159,18 @@ def override(p: Pipeline, family: str, name: str) -> Pipeline:
     s[family] = {"name": name}
     q = replace(p, strategies=s)
     q.config(family)
+    return q
+
+
+def with_params(p: Pipeline, family: str, where: str, **params: Any) -> Pipeline:
+    """The pipeline with ``params`` set in ``family``'s block (validated: errors name ``where``)."""
+    s = dict(p.strategies)
+    s[family] = {**s[family], **params}
+    q = replace(p, strategies=s)
+    try:
+        q.config(family)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
     return q
 
 

@@ -7,14 +7,19 @@ call one another.  The loop, in order:
    triplets, and yields right/left pairs in force closure (for each of the sampler's passes);
 2. each pair is a candidate for IK; a hand whose IK fails is reported to the search, which then
    skips that triplet and its neighbours (``search.ik_exclusion_radius_m``);
-3. an IK solution at which the fingertips cannot carry the weight is skipped and kept
-   (``search.screen_holding``, at most ``screen_max_skips`` times);
+3. with stage execute, an IK solution whose holding margin fails the metric's thresholds
+   (:mod:`toolkit.stages.holding`) is refused and the search goes on
+   (``search.screen_holding``); it is never executed unless ``search.execute_unholdable``
+   (then it is kept, and after ``screen_max_skips`` refusals the screen is off);
 4. the solution is planned; when no path is found, other IK solutions of the same contacts
    are planned (``search.ik_alternatives`` per hand) before the search moves on;
 5. a planned grasp is executed, and its verdict ends the query (the lift is the test of the
    planned grasp, not a filter on candidates);
-6. when the search ends without an execution, the skipped solutions are planned by the torque
-   they need, least first, and the first with a path is executed.
+6. with ``execute_unholdable``, when the search ends without an execution, the refused
+   solutions are planned by their margin, largest first, and the first with a path is
+   executed.
+
+Every IK solution reported has its holding margin in the result (``grasp.holding``).
 
 The query is the only writer of the :class:`~toolkit.result.GraspResult`: its records, timings,
 counts and notes.
@@ -85,10 +90,11 @@ class _Query:
         self.mu = self.contacts.metric.mu  # the friction the planner assumes
         self.session = None
         self.own_session = False
-        self.ik = self.plan = self.execute = self.hold = None
+        self.ik = self.plan = self.execute = self.hold = self.margins = None
         self.stop = False  # a grasp was executed: its verdict ends the query
-        self.unheld = 0  # IK solutions the holding screen skipped
-        self.fallbacks: list = []  # (torque, order, candidate) of each skipped solution
+        self.unheld = 0  # IK solutions the holding screen refused
+        self.plans_tried = 0
+        self.fallbacks: list = []  # (-margin, order, candidate) of each refused solution
         self.exclusion: TripletExclusion | None = None
         self.sc = SearchCounts()
         self.frames: list = []  # of the execution, with record
@@ -105,14 +111,16 @@ class _Query:
         from .stages.holding import HoldingScreen
         from .stages.ik import IKStage
         from .stages.plan import PlanStage
+        from .contacts.metric import holding_requirement
 
         self.ik = IKStage(pipeline.build("ik"))
         self.plan = PlanStage(pipeline.build("planner")) if "plan" in stages else None
+        controller = pipeline.build("controller")
+        self.margins = HoldingScreen(holding_requirement(self.contacts.metric), controller.finger_torque_limit_nm(), self.mu)
         if "execute" in stages:
-            controller = pipeline.build("controller")
             self.execute = ExecuteStage(controller, self.mu)
             if self.search_cfg.screen_holding:
-                self.hold = HoldingScreen(controller.finger_torque_limit_nm(), self.mu)
+                self.hold = self.margins
 
     # ------------------------------------------------------------------ bookkeeping
     def passed(self, stage: str) -> None:
@@ -197,6 +205,8 @@ class _Query:
             fallback = self.try_fallback()
             if fallback is not None:
                 res.grasp, res.approach_axis = fallback, fallback.axis
+        if self.margins is not None and res.ik is not None and res.ik["success"]:
+            res.holding = self.margins.margin(np.asarray(res.ik["q"]), self.session).to_json()
 
     def finish(self) -> None:
         res = self.result
@@ -207,6 +217,8 @@ class _Query:
         res.counts = self.counts
         res.success = self.deepest >= self.goal
         res.failed_stage = None if res.success else FAIL_ORDER[min(self.deepest + 1, len(FAIL_ORDER) - 1)]
+        if not res.success and self.unheld and not self.plans_tried and res.execution is None:
+            res.failed_stage = "execution"  # IK solutions were found; none would hold, none was executed
 
     # ------------------------------------------------------------------ Algorithm 3
     def try_candidate(self, grasp) -> bool:
@@ -266,6 +278,7 @@ class _Query:
 
     def plan_and_execute(self, cand) -> bool:
         res, timings = self.result, self.result.timings
+        self.plans_tried += 1
         t = time.perf_counter()
         mo = self.plan.run(cand, self.session)
         timings.planning += (time.perf_counter() - t) * 1e3
@@ -297,10 +310,16 @@ class _Query:
             "object_displacement_m": float(ex.object_displacement_m),
             "held_s": float(ex.held_s),
             "held": bool(ex.held),
-            "disturbance": None,
+            "disturbance": None if ex.disturbance is None else {
+                k: ex.disturbance[k] for k in ("fraction_of_weight", "directions_held", "directions", "max_slip_m")},
         }
+        dist = ""
+        if ex.disturbance is not None:
+            d = ex.disturbance
+            dist = (f"; {d['directions_held']} of {d['directions']} pushes of {d['fraction_of_weight']:g} weights held, "
+                    f"slip up to {d['max_slip_m'] * 1e3:.0f} mm")
         res.notes["execution"] = (
-            f"{ex.reason or ('held' if ex.lifted else 'dropped')}; grip {ex.grip_force_min_n:.1f}-{ex.grip_force_max_n:.1f} N, "
+            f"{ex.reason or 'held'}{dist}; grip {ex.grip_force_min_n:.1f}-{ex.grip_force_max_n:.1f} N, "
             f"{ex.realtime_factor:.1f}x real time"
         )
         if out.ok:
@@ -308,27 +327,30 @@ class _Query:
         return out.ok
 
     def skip_unheld(self, cand) -> bool:
-        """True (skip this candidate) when the holding screen refuses its IK solution, at most
-        ``search.screen_max_skips`` times; the skipped solutions are kept for :meth:`try_fallback`."""
-        if self.hold is None or self.unheld >= self.search_cfg.screen_max_skips:
+        """True (skip this candidate) when the holding screen refuses its IK solution.  With
+        ``search.execute_unholdable`` at most ``screen_max_skips`` times (then the screen is
+        off), and the refused solutions are kept for :meth:`try_fallback`."""
+        cfg = self.search_cfg
+        if self.hold is None or (cfg.execute_unholdable and self.unheld >= cfg.screen_max_skips):
             return False
         out = self.hold.run(cand, self.session)
         if out.ok:
             return False
         self.unheld += 1
-        self.fallbacks.append((out.torque_nm, self.unheld, cand))
+        self.fallbacks.append((-out.margin.margin, self.unheld, cand))
+        best = -min(f[0] for f in self.fallbacks)
         self.result.notes["holding"] = (
-            f"{self.unheld} IK solution(s) skipped: the fingertips cannot carry {self.obj.mass_kg:g} kg with "
-            f"{out.limit_nm:g} N m per finger joint (least needed {min(f[0] for f in self.fallbacks):.2f} N m)"
+            f"{self.unheld} IK solution(s) refused, the last: {out.reason}; best margin {best:.2f} weights"
+            + ("" if cfg.execute_unholdable else " (search.execute_unholdable: false, none is executed)")
         )
         return True
 
     def try_fallback(self):
-        """When the search ended without an execution and the holding screen skipped IK
-        solutions: plan them by the finger torque they need, least first, and execute the first
-        that has a path.  Returns its grasp (or, when none has a path, the one needing the least
-        torque), None when there was none."""
-        if self.stop or not self.fallbacks:
+        """With ``search.execute_unholdable``, when the search ended without an execution and
+        the holding screen refused IK solutions: plan them by their margin, largest first, and
+        execute the first that has a path.  Returns its grasp (or, when none has a path, the one
+        with the largest margin), None when there was none."""
+        if self.stop or not self.fallbacks or not self.search_cfg.execute_unholdable:
             return None
         kept, self.fallbacks = sorted(self.fallbacks, key=lambda f: f[:2]), []
         for _, _, cand in kept:

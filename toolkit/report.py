@@ -5,8 +5,11 @@
 * ``summary.csv``: one row per object and variant, plus an ``all objects`` row per variant,
   in the form of the paper's Tables I-III: trials, crashed, FC grasp % (force closure found:
   ``failed_stage`` not in cloud/approach/slicing/triplets/force_closure and not a crash),
-  IK % (of the FC trials; empty when IK did not run), path % (of the IK successes) and lift %
-  (of the planned grasps; both empty when those stages did not run), mean quality, and mean and median of each stage time. A stage's time statistics
+  IK % (of the FC trials; empty when IK did not run), path % (of the IK successes), then, when
+  grasps were executed, lift % (of the planned grasps), held % (the 2 s hold, of the planned
+  grasps: the execution's success) and disturbance % (every push held, of the held grasps),
+  mean quality, the median holding margin (object weights, of the trials with an IK
+  solution), and mean and median of each stage time. A stage's time statistics
   are over the trials that ran that stage (time > 0); ``t_contacts_ms`` is the contact search
   (cloud + normals + approach + slicing + triplets + grasp_search) and ``t_total_ms`` the query.
 * ``funnel.png``, ``stage_times.png``, ``ik_times.png`` (when IK ran), ``quality.png``;
@@ -32,7 +35,7 @@ ALL = "all objects"
 STRATEGY_COLUMNS = ("cloud", "approach", "slicer", "sampler", "pairing", "metric", "ik")
 SUMMARY_COLUMNS = (
     "object", "variant", "trials", "crashed", "fc_grasps", "fc_pct", "ik_trials", "ik_success", "ik_pct",
-    "path_pct", "lift_pct", "quality_mean",
+    "path_pct", "lift_pct", "held_pct", "disturbance_pct", "quality_mean", "holding_margin_median",
     *[f"t_{s}_ms_{st}" for s in TIME_STAGES for st in ("mean", "median")],
 )
 STAGE_LABELS = {
@@ -60,6 +63,9 @@ class Trial:
     times: dict[str, float]  # stage -> ms ("contacts" derived)
     strategies: dict[str, str]
     error: str
+    held: bool | None = None
+    disturbance_held: bool | None = None
+    holding_margin: float | None = None
 
     @property
     def fc(self) -> bool:
@@ -104,6 +110,7 @@ def read_trials(path: Path) -> list[Trial]:
                 _num(r.get("quality")), ik_calls > 0 or bool(r.get("ik_solver")), _bool(r.get("ik_success")),
                 _num(r.get("path_length")), _bool(r.get("lifted")), times,
                 {c: r.get(c, "") for c in STRATEGY_COLUMNS}, r.get("error", ""),
+                _bool(r.get("held")), _bool(r.get("disturbance_held")), _num(r.get("holding_margin")),
             ))
     return out
 
@@ -136,7 +143,10 @@ def _summary_row(obj: str, variant: str, g: list[Trial]) -> dict[str, Any]:
     plan = [t for t in g if t.path_length is not None]  # a path length is written for found paths only
     plan_ran = any(t.times.get("planning", 0.0) > 0 for t in g)
     lift = [t for t in g if t.lifted is not None]
+    held = [t for t in lift if t.held]
+    dist = [t for t in held if t.disturbance_held is not None]
     q = [t.quality for t in g if t.quality is not None]
+    margins = [t.holding_margin for t in g if t.holding_margin is not None]
     row: dict[str, Any] = {
         "object": obj, "variant": variant, "trials": len(g), "crashed": sum(t.crashed for t in g),
         "fc_grasps": len(fc), "fc_pct": _pct(len(fc), len(g)),
@@ -145,7 +155,10 @@ def _summary_row(obj: str, variant: str, g: list[Trial]) -> dict[str, Any]:
         # as in the paper's tables, each rate is of the trials that passed the stage before
         "path_pct": _pct(len(plan), ik_ok) if plan_ran else None,
         "lift_pct": _pct(sum(bool(t.lifted) for t in lift), len(plan)) if lift else None,
+        "held_pct": _pct(len(held), len(plan)) if lift else None,
+        "disturbance_pct": _pct(sum(bool(t.disturbance_held) for t in dist), len(held)) if dist else None,
         "quality_mean": mean(q) if q else None,
+        "holding_margin_median": median(margins) if margins else None,
     }
     ran = [t for t in g if not t.crashed]
     for s in TIME_STAGES:
@@ -188,8 +201,9 @@ def _colors(n: int) -> list:
 
 def plot_funnel(trials: list[Trial], path: Path) -> Path:
     """Per object (and all objects): % of trials with a force-closure grasp (light), with IK
-    solved too (solid) and, when those stages ran, with a path (hatched) and a lift that held
-    (cross-hatched, black), one bar per variant; each level is drawn over the one before."""
+    solved too (solid) and, when those stages ran, with a path (hatched), lifted (cross-hatched),
+    held through the hold (grey) and through every push of the disturbance test (black), one
+    bar per variant; each level is drawn over the one before."""
     from matplotlib.patches import Patch
 
     variants = _ordered(t.variant for t in trials)
@@ -203,7 +217,7 @@ def plot_funnel(trials: list[Trial], path: Path) -> Path:
     ax = fig.add_subplot()
     width = 0.8 / n_v
     for j, v in enumerate(variants):
-        fcp, ikp, pathp, liftp = [], [], [], []
+        fcp, ikp, pathp, liftp, heldp, distp = [], [], [], [], [], []
         for o in objects:
             g = [t for t in trials if t.variant == v and (o == ALL or t.object == o)]
             n = len(g) or 1
@@ -211,6 +225,8 @@ def plot_funnel(trials: list[Trial], path: Path) -> Path:
             ikp.append(100.0 * sum(t.fc and bool(t.ik_success) for t in g) / n)
             pathp.append(100.0 * sum(t.fc and bool(t.ik_success) and t.path_length is not None for t in g) / n)
             liftp.append(100.0 * sum(t.path_length is not None and bool(t.lifted) for t in g) / n)
+            heldp.append(100.0 * sum(t.path_length is not None and bool(t.held) for t in g) / n)
+            distp.append(100.0 * sum(t.path_length is not None and bool(t.held) and bool(t.disturbance_held) for t in g) / n)
         xs = [i + (j - (n_v - 1) / 2) * width for i in range(len(objects))]
         ax.bar(xs, fcp, width * 0.92, color=cols[j], alpha=0.35, edgecolor=cols[j], linewidth=0.8)
         if any_ik:
@@ -219,6 +235,8 @@ def plot_funnel(trials: list[Trial], path: Path) -> Path:
             ax.bar(xs, pathp, width * 0.92, color=cols[j], hatch="///", edgecolor="white", linewidth=0.0)
         if any_lift:
             ax.bar(xs, liftp, width * 0.92, facecolor="none", hatch="xx", edgecolor="black", linewidth=0.6)
+            ax.bar(xs, heldp, width * 0.5, facecolor="0.55", edgecolor="black", linewidth=0.5)
+            ax.bar(xs, distp, width * 0.5, facecolor="black", linewidth=0.0)
     ax.set_xticks(range(len(objects)))
     ax.set_xticklabels(objects, rotation=30, ha="right")
     for lab in ax.get_xticklabels():
@@ -236,7 +254,9 @@ def plot_funnel(trials: list[Trial], path: Path) -> Path:
     if any_path:
         handles += [Patch(facecolor="0.3", hatch="///", edgecolor="white", label="hatched: + path")]
     if any_lift:
-        handles += [Patch(facecolor="none", hatch="xx", edgecolor="black", label="cross-hatched: + lifted")]
+        handles += [Patch(facecolor="none", hatch="xx", edgecolor="black", label="cross-hatched: + lifted"),
+                    Patch(facecolor="0.55", edgecolor="black", label="grey: + held 2 s"),
+                    Patch(facecolor="black", label="black: + every push held")]
     fig.legend(handles=handles, loc="outside right upper", title="variant", fontsize=8, title_fontsize=9)
     fig.savefig(path)
     return path
@@ -382,7 +402,10 @@ _TABLE_COLUMNS = (
     ("IK % of FC", "IK (\\%)", 0, lambda r: _fmt(r["ik_pct"])),
     ("path % of IK", "Path (\\%)", 1, lambda r: _fmt(r["path_pct"])),
     ("lift % of path", "Lift (\\%)", 2, lambda r: _fmt(r["lift_pct"])),
+    ("held % of path", "Held (\\%)", 2, lambda r: _fmt(r["held_pct"])),
+    ("pushes held % of held", "Dist. (\\%)", 2, lambda r: _fmt(r["disturbance_pct"])),
     ("quality (mean)", "$Q$ (mean)", None, lambda r: _fmt(r["quality_mean"], 4)),
+    ("holding margin (median)", None, 0, lambda r: _fmt(r["holding_margin_median"], 2)),
     ("contacts ms (mean)", "$t_\\mathrm{contacts}$ (ms)", None, lambda r: _fmt(r["t_contacts_ms_mean"])),
     ("IK ms (median)", "$t_\\mathrm{IK}$ (ms)", 0, lambda r: _fmt(r["t_ik_ms_median"])),
     ("planning ms (median)", "$t_\\mathrm{plan}$ (ms)", 1, lambda r: _fmt(r["t_planning_ms_median"])),

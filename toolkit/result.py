@@ -76,6 +76,9 @@ class GraspResult:
     #: the least finger-joint torque (N m) with which the executed grasp carries the object's
     #: weight (toolkit.robot.grip.holding_torque; not in the JSON), None when not executed
     holding_torque_nm: float | None = None
+    #: grasp.holding of the JSON: the holding margin at the IK solution reported
+    #: (toolkit.robot.grip.HoldingMargin.to_json), None without one
+    holding: dict[str, Any] | None = None
     #: simulated seconds per wall-clock second of the execution, rendering excluded (not in
     #: the JSON), None when not executed
     realtime_factor: float | None = None
@@ -100,7 +103,7 @@ class GraspResult:
             g = {
                 "type": "precision",
                 "contacts": self.contacts(),
-                "holding": None,
+                "holding": self.holding,
                 "quality": {
                     "metric": q.metric,
                     "value": float(q.value),

@@ -20,6 +20,11 @@ Output folder (``results/<name>/`` unless the file says ``output:``):
       n_points, error                       searched cloud size; exception text of a crashed trial
       cloud, approach, slicer, sampler,     the variant's strategy names
       pairing, metric, ik
+      holding_margin, holding_worst         grasp.holding at the IK solution reported: the margin
+                                            (object weights) and its direction (+x ... -z)
+      held, directions_held,                execution: held the 2 s hold (the trial's success),
+      disturbance_held, max_slip_m          pushes held (of 6), all held, the largest slip of a
+                                            push (m; empty: no disturbance test)
 
   Booleans are ``true``/``false``; a missing value is an empty field.
 * ``config.resolved.yaml``: the experiment with every variant's full pipeline (all defaults).
@@ -67,6 +72,7 @@ COLUMNS: tuple[str, ...] = (
     *KEY_COLUMNS, "seed", "success", "failed_stage", "quality", "force_closure",
     "ik_solver", "ik_success", "ik_error_m", "ik_iterations", "path_length", "lifted",
     *TIMING_COLUMNS, *COUNT_KEYS, "n_points", "error", *STRATEGY_COLUMNS,
+    "holding_margin", "holding_worst", "held", "directions_held", "disturbance_held", "max_slip_m",
 )
 CRASH = "crash"  # failed_stage of a trial that raised
 MAX_ERROR_CHARS = 500
@@ -173,8 +179,18 @@ def result_row(task: TrialTask, res) -> dict[str, str]:
             import numpy as np
 
             row["path_length"] = _f(np.linalg.norm(np.diff(np.asarray(wps, float), axis=0), axis=1).sum())
+    if res.holding is not None:
+        row["holding_margin"] = _f(res.holding["margin"])
+        row["holding_worst"] = _axis_name(res.holding["worst_direction"])
     if "execute" in res.stages and res.execution is not None:
-        row["lifted"] = _b(res.execution["lifted"])
+        ex = res.execution
+        row["lifted"] = _b(ex["lifted"])
+        row["held"] = _b(ex["held"])
+        d = ex.get("disturbance")
+        if d is not None:
+            row["directions_held"] = str(int(d["directions_held"]))
+            row["disturbance_held"] = _b(d["directions_held"] == d["directions"])
+            row["max_slip_m"] = _f(d["max_slip_m"])
     t = res.timings.as_dict()
     for k in TIMING_KEYS:
         row[f"t_{k}_ms"] = f"{float(t.get(k, 0.0)):.3f}"
@@ -182,6 +198,12 @@ def result_row(task: TrialTask, res) -> dict[str, str]:
         row[k] = str(int(res.counts.get(k, 0)))
     row["n_points"] = str(int(res.n_points))
     return row
+
+
+def _axis_name(v) -> str:
+    """'+x' ... '-z' of a unit axis vector."""
+    i = max(range(3), key=lambda k: abs(v[k]))
+    return ("+" if v[i] > 0 else "-") + "xyz"[i]
 
 
 def crash_row(task: TrialTask, exc: BaseException | str) -> dict[str, str]:

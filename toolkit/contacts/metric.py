@@ -258,3 +258,44 @@ class FerrariCanny(Strategy):
             if upper < self.config.threshold:
                 return self.quality(upper, True, origin, scale)
         return self.quality(hull_epsilon(W), True, origin, scale)
+
+
+@METRIC.register("holding")
+class Holding(FerrariCanny):
+    """Force closure and Q1 as ``ferrari_canny`` (the contact search), then, at each IK
+    solution, the holding margin: per world axis direction, the largest force at the centre of
+    mass, in object weights, that the six fingertips resist on top of the weight inside their
+    friction cones with the fingers' rated joint torque (:func:`toolkit.robot.grip.holding_margin`).
+    A grasp to be executed must carry ``gravity_threshold`` weights and resist
+    ``disturbance_threshold`` weights along every axis.  With the default ``ferrari_canny``
+    metric the margin is reported and required the same way, with these defaults."""
+
+    class Config(FerrariCanny.Config):
+        name: Literal["holding"] = "holding"  # type: ignore[assignment]
+        gravity_threshold: float = Field(1.0, ge=0.0, description="weights the fingertips must carry with no disturbance")
+        disturbance_threshold: float = Field(
+            0.5, ge=0.0, description="force (in object weights) resisted along each axis direction on top of the weight"
+        )
+        min_normal_n: float = Field(1.0, ge=0.0, description="every fingertip presses at least this along its normal")
+        torque_limit_nm: float | None = Field(
+            None, gt=0.0, description="most torque of a finger joint; None: the controller's finger_torque_nm"
+        )
+
+    def quality(self, value: float, fc: bool, origin, scale) -> Quality:
+        c = self.config
+        return Quality("holding", value, fc, self.mu, c.cone_edges, scale, origin, c.threshold)
+
+
+def holding_requirement(metric) -> "HoldingRequirement":
+    """The holding thresholds of ``metric`` (a built metric strategy): its own for ``holding``,
+    the defaults of ``holding`` for any other."""
+    c = metric.config if isinstance(metric, Holding) else Holding.Config()
+    return HoldingRequirement(c.gravity_threshold, c.disturbance_threshold, c.min_normal_n, c.torque_limit_nm)
+
+
+@dataclass(frozen=True)
+class HoldingRequirement:
+    gravity_threshold: float
+    disturbance_threshold: float
+    min_normal_n: float
+    torque_limit_nm: float | None

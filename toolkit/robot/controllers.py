@@ -1,15 +1,20 @@
 """Execution controllers (family ``controller``): how the robot follows the plan, grips, lifts and
 holds in physics.
 
-Both follow the path under joint position control, squeeze with one force-limited pushing joint
-per finger (:func:`~toolkit.robot.grip.plan_grip`), raise both palms ``lift_m`` and hold
-``hold_s`` (:func:`~toolkit.robot.physics.execute_grasp`); they differ in the contact forces the
-fingers are asked for:
+All follow the path under joint position control, squeeze, raise both palms ``lift_m``, hold
+``hold_s`` and run the disturbance test (:func:`~toolkit.robot.physics.execute_grasp`); they
+differ in how the fingers squeeze:
 
+* ``squeeze_offset`` (the default) — the grip of common dexterous-grasp benchmarks: every
+  finger joint targets the grasp pose with the pad ``squeeze_offset_m`` into the surface along
+  the inward normal and ``raise_offset_m`` up (:func:`~toolkit.robot.grip.plan_squeeze_offset`),
+  under position control with ``finger_torque_nm``: blocked by the object, the joints press;
 * ``balanced_grip`` — forces that carry the object's weight inside friction cones of
   ``mu / safety`` with the least finger-joint torque (a linear program), the largest safety up
-  to ``grip_safety`` that ``finger_torque_nm`` allows;
-* ``equal_grip`` — every fingertip pushes ``min_grip_force_n`` along the inward surface normal.
+  to ``grip_safety`` that ``finger_torque_nm`` allows, each realised by one force-limited pushing
+  joint per finger (:func:`~toolkit.robot.grip.plan_grip`);
+* ``equal_grip`` — every fingertip pushes ``min_grip_force_n`` along the inward surface normal,
+  one pushing joint per finger.
 
 ``mu`` is the friction the query assumes (``metric.mu``, by default the object's); physics uses
 the object's own.  Building a controller imports no simulator: the physics module is imported
@@ -25,7 +30,7 @@ from pydantic import Field
 
 from .families import CONTROLLER
 from ..registry import Strategy, StrategyConfig
-from .grip import ALLEGRO_TORQUE_NM, GripParams, plan_grip
+from .grip import ALLEGRO_TORQUE_NM, GripParams, plan_grip, plan_squeeze_offset
 
 UR5_TORQUE_NM = [150.0, 150.0, 150.0, 28.0, 28.0, 28.0]  # shoulder pan/lift, elbow (size 3), wrists (size 1)
 
@@ -91,10 +96,11 @@ class ControllerConfig(StrategyConfig):
         0.02, gt=0, description="the object moving more than this relative to the hands while held => not lifted"
     )
     stop_on_drop: bool = Field(True, description="stop as soon as the object moved 2x the tolerance relative to the hands")
-    # test wrenches
-    test_wrenches: bool = Field(False, description="during the hold, push the object along +-x,y,z and twist it about them")
-    test_force_fraction: float = Field(0.5, ge=0, description="test force = this times the object's weight")
-    test_lever_m: float = Field(0.05, ge=0, description="test torque = test force times this")
+    # disturbance test, after the hold
+    disturbance_fraction: float = Field(
+        0.5, ge=0, description="a held object is pushed along +-x, +-y, +-z in turn with this times its weight (0: no test)"
+    )
+    disturbance_s: float = Field(0.5, gt=0, le=10, description="each push lasts this long")
     # recording (record=True)
     fps: float = Field(10.0, gt=0, le=60, description="frames per simulated second")
     frame_width: int = Field(320, ge=16, le=1920)
@@ -115,15 +121,20 @@ class _SqueezeController(Strategy):
     def finger_torque_limit_nm(self) -> float:
         return float(self.config.finger_torque_nm)
 
-    def execute(self, world, path: np.ndarray, *, mass_kg: float, friction: float, assumed_mu: float, kinematics,
-                record: bool = False, rng: np.random.Generator | None = None):
-        from .physics import execute_grasp
-
-        params = self.grip_params(assumed_mu)
+    def grip_fn(self, kinematics, mu: float):
+        """``grip(q_grasp, mesh, com, mass_kg, base_force) -> GripPlan`` of this controller."""
+        params = self.grip_params(mu)
 
         def grip(q_grasp, mesh, com, m, base_force):
             return plan_grip(kinematics, params, q_grasp, mesh, com, m, base_force)
 
+        return grip
+
+    def execute(self, world, path: np.ndarray, *, mass_kg: float, friction: float, assumed_mu: float, kinematics,
+                record: bool = False, rng: np.random.Generator | None = None):
+        from .physics import execute_grasp
+
+        grip = self.grip_fn(kinematics, assumed_mu)
         return execute_grasp(world, path, joints=kinematics, config=self.config, grip=grip, mass_kg=mass_kg,
                              friction=friction, record=record, rng=rng)
 
@@ -160,3 +171,26 @@ class EqualGrip(_SqueezeController):
 
     def grip_params(self, mu: float) -> GripParams:
         return self._params(mu, False)
+
+
+@CONTROLLER.register("squeeze_offset")
+class SqueezeOffset(_SqueezeController):
+    """The squeeze-offset position grip of common dexterous-grasp benchmarks: every finger joint
+    targets the grasp pose with the pad moved squeeze_offset_m into the surface (along the
+    inward normal), all under position control with finger_torque_nm."""
+
+    class Config(ControllerConfig):
+        name: Literal["squeeze_offset"] = "squeeze_offset"
+        squeeze_offset_m: float = Field(0.01, gt=0, le=0.05, description="the pads' targets this far inside the surface")
+        raise_offset_m: float = Field(
+            0.005, ge=0, le=0.05, description="and this far up: the fingers take up the weight by friction before the lift"
+        )
+
+    def grip_fn(self, kinematics, mu: float):
+        c = self.config
+
+        def grip(q_grasp, mesh, com, m, base_force):
+            return plan_squeeze_offset(kinematics, q_grasp, mesh, c.squeeze_offset_m, c.finger_torque_nm, base_force,
+                                       raise_m=c.raise_offset_m)
+
+        return grip

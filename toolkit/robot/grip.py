@@ -67,6 +67,19 @@ def _tangents(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t1, np.cross(u, t1)
 
 
+def cone_edges(inward: np.ndarray, mu: float, edges: int) -> np.ndarray:
+    """(3, k*edges): the edges of each contact's friction pyramid (``inward`` (k,3) unit normals,
+    coefficient ``mu``), each the force of unit normal component; contact i's are columns
+    ``i*edges`` to ``(i+1)*edges``."""
+    cols = []
+    for u in inward:
+        t1, t2 = _tangents(u)
+        for j in range(edges):
+            th = 2 * np.pi * j / edges
+            cols.append(u + mu * (np.cos(th) * t1 + np.sin(th) * t2))
+    return np.array(cols).T
+
+
 def balanced_grip_forces(
     points: np.ndarray, inward: np.ndarray, com: np.ndarray, load: np.ndarray, mu: float, min_normal: float,
     jacobians: list[np.ndarray] | None = None, edges: int = 8,
@@ -91,13 +104,7 @@ def balanced_grip_forces(
     from scipy.optimize import linprog
 
     k = len(points)
-    cols = []
-    for u in inward:
-        t1, t2 = _tangents(u)
-        for j in range(edges):
-            th = 2 * np.pi * j / edges
-            cols.append(u + mu * (np.cos(th) * t1 + np.sin(th) * t2))
-    E = np.array(cols).T  # (3, k*edges): the force of each edge at unit normal component
+    E = cone_edges(inward, mu, edges)
     r = np.repeat(np.asarray(points, dtype=float) - com, edges, axis=0)
     n = k * edges
     A_eq = np.vstack([E, np.cross(r, E.T).T])
@@ -289,3 +296,132 @@ def plan_grip(robot: RobotJoints, cfg: GripParams, q_grasp: np.ndarray, mesh, co
         offset[j] = np.sign(levers[i][push[i]]) * cfg.squeeze_rad
         limit[j] = max(torques[i], 1e-3)
     return GripPlan(forces * scale, mode, scale, offset, limit, safety)
+
+
+#: the disturbances of the holding margin: unit forces at the centre of mass along the world axes
+AXIS_DIRECTIONS: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("+x", (1.0, 0.0, 0.0)), ("-x", (-1.0, 0.0, 0.0)), ("+y", (0.0, 1.0, 0.0)),
+    ("-y", (0.0, -1.0, 0.0)), ("+z", (0.0, 0.0, 1.0)), ("-z", (0.0, 0.0, -1.0)),
+)
+#: the LP's range of the disturbance, in object weights: below the floor the grasp cannot even
+#: carry its weight; above the ceiling the number no longer says anything
+MARGIN_FLOOR, MARGIN_CEILING = -1.0, 20.0
+
+
+@dataclass(frozen=True)
+class HoldingMargin:
+    """How much the fingertips can resist at one hand configuration (:func:`holding_margin`).
+
+    ``per_direction``: {axis name: the largest force along that axis, in object weights, that
+    the contacts resist at the centre of mass on top of the weight}; ``margin``: the least of
+    them, along ``worst_direction`` (negative: the weight alone is too much); ``gravity``: the
+    weights carried with no disturbance (1 + the ``-z`` value)."""
+
+    margin: float
+    worst_direction: str
+    per_direction: dict[str, float]
+    torque_limit_nm: float
+    min_normal_n: float
+
+    @property
+    def gravity(self) -> float:
+        return 1.0 + self.per_direction["-z"]
+
+    @property
+    def worst_vector(self) -> list[float]:
+        return list(dict(AXIS_DIRECTIONS)[self.worst_direction])
+
+    def passes(self, gravity_threshold: float, disturbance_threshold: float) -> bool:
+        return self.gravity >= gravity_threshold and self.margin >= disturbance_threshold
+
+    def to_json(self) -> dict:
+        return {"margin": float(self.margin), "worst_direction": self.worst_vector,
+                "torque_limit_nm": float(self.torque_limit_nm), "min_normal_n": float(self.min_normal_n)}
+
+
+def holding_margin(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass_kg: float, mu: float,
+                   jacobians: list[np.ndarray], torque_limit_nm: float, min_normal_n: float,
+                   edges: int = 8) -> HoldingMargin:
+    """The holding margin of contacts ``points`` (k,3) with unit ``inward`` normals (k,3) on an
+    object of ``mass_kg`` with centre of mass ``com``: per world axis direction d, the largest
+    beta such that forces inside the friction cones of ``mu`` (``edges``-sided pyramids), each
+    pressing at least ``min_normal_n`` along its normal and needing at most ``torque_limit_nm``
+    of every finger joint (``|J_i^T f_i|``, ``jacobians`` as :func:`contact_jacobians`),
+    balance the weight plus beta weights along d at the centre of mass (one linear program per
+    direction; beta in [MARGIN_FLOOR, MARGIN_CEILING], the floor when none balances).  When the
+    weight alone is too much (``-z`` below 0) the margin is that shortfall, along ``-z``."""
+    from scipy.optimize import linprog
+
+    k = len(points)
+    weight = mass_kg * GRAVITY_M_S2
+    E = cone_edges(inward, mu, edges)
+    r = np.repeat(np.asarray(points, dtype=float) - com, edges, axis=0)
+    n = k * edges
+    # variables [lambda (n), beta]; forces E lambda + beta * weight * d = weight * z (no net torque)
+    A_eq = np.zeros((6, n + 1))
+    A_eq[:3, :n] = E
+    A_eq[3:, :n] = np.cross(r, E.T).T
+    b_eq = np.array([0.0, 0.0, weight, 0.0, 0.0, 0.0])
+    rows, b_ub = [], []
+    for i in range(k):  # normal component >= min_normal_n
+        row = np.zeros(n + 1)
+        row[i * edges:(i + 1) * edges] = -1.0
+        rows.append(row)
+        b_ub.append(-min_normal_n)
+    for i, J in enumerate(jacobians):  # every finger joint within the limit, both signs
+        T = J.T @ E[:, i * edges:(i + 1) * edges]
+        for sign in (1.0, -1.0):
+            for j in range(T.shape[0]):
+                row = np.zeros(n + 1)
+                row[i * edges:(i + 1) * edges] = sign * T[j]
+                rows.append(row)
+                b_ub.append(torque_limit_nm)
+    A_ub, b_ub = np.array(rows), np.array(b_ub)
+    c = np.zeros(n + 1)
+    c[-1] = -1.0
+    bounds = [(0, None)] * n + [(MARGIN_FLOOR, MARGIN_CEILING)]
+    per = {}
+    for name, d in AXIS_DIRECTIONS:
+        A_eq[:3, -1] = weight * np.asarray(d)
+        res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
+        per[name] = float(res.x[-1]) if res.status == 0 else MARGIN_FLOOR
+    worst = "-z" if per["-z"] < 0 else min(per, key=per.get)
+    return HoldingMargin(per[worst], worst, per, float(torque_limit_nm), float(min_normal_n))
+
+
+def grasp_holding_margin(robot: RobotJoints, q: np.ndarray, mesh, mass_kg: float, mu: float, torque_limit_nm: float,
+                         min_normal_n: float, com: np.ndarray | None = None) -> HoldingMargin:
+    """:func:`holding_margin` of the six fingertips at ``q`` (model order) on ``mesh`` (world
+    frame; the centre of mass ``com``, by default the mesh's)."""
+    pts, pad = pad_normals(robot, q)
+    inward = inward_normals(mesh, pts, pad)
+    if com is None:
+        com = np.asarray(mesh.center_mass if mesh.is_volume else mesh.centroid, dtype=float)
+    return holding_margin(pts, inward, com, mass_kg, mu, contact_jacobians(robot, q), torque_limit_nm, min_normal_n)
+
+
+def plan_squeeze_offset(robot: RobotJoints, q_grasp: np.ndarray, mesh, squeeze_m: float, torque_nm: float,
+                        base_force: np.ndarray, damping_m: float = 0.01, raise_m: float = 0.0) -> GripPlan:
+    """The squeeze-offset grip of common dexterous-grasp benchmarks: every finger joint's target
+    is the grasp pose moved so that the pad goes ``squeeze_m`` further into the surface along
+    the inward normal (damped least squares on the contact Jacobian, ``damping_m``), every
+    finger joint under position control with ``torque_nm``.  Blocked by the object, the joints
+    press with up to that torque; a finger that loses its contact moves ``squeeze_m`` and
+    stops.  ``forces``: the fingertip forces of the joints' full torque along their offsets
+    (an estimate: what they exert depends on how far the object lets them move)."""
+    pts, pad = pad_normals(robot, q_grasp)
+    inward = inward_normals(mesh, pts, pad) if mesh is not None else pad
+    jac = contact_jacobians(robot, q_grasp)
+    offset = np.zeros(len(q_grasp))
+    limit = base_force.copy()
+    forces = np.zeros((len(jac), 3))
+    for i, key in enumerate((s, f) for s in SIDES for f in FINGERS):
+        J = jac[i]
+        dq = J.T @ np.linalg.solve(J @ J.T + damping_m**2 * np.eye(3), squeeze_m * inward[i] + raise_m * np.array([0.0, 0.0, 1.0]))
+        idx = robot.finger[key]
+        offset[idx] = dq
+        limit[idx] = torque_nm
+        big = float(np.abs(dq).max())
+        if big > 0:  # f with J^T f = the torques (damped as the offset)
+            forces[i] = np.linalg.solve(J @ J.T + damping_m**2 * np.eye(3), J @ (torque_nm * dq / big))
+    return GripPlan(forces, "offset", 1.0, offset, limit, 1.0)

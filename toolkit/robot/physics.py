@@ -22,13 +22,18 @@ plan; the grip statics are in :mod:`toolkit.robot.grip`, the lift's poses in
    finger's other joints hold their angles stiffly;
 4. **lift** — both palms move ``lift_m`` straight up, orientation kept (arm joint targets from
    damped least squares on the palm frames' Jacobians, Pinocchio), fingers still squeezing;
-5. **hold** — ``hold_s`` seconds, optionally with test wrenches on the object (forces and
-   torques along +-x, +-y, +-z, one after the other);
-6. **verdict** — ``lifted`` when the object rose at least ``lift_m - drop_tolerance_m``, no longer
-   touches the support, and never moved more than ``drop_tolerance_m`` relative to the hands.
-   The motion relative to the hands is measured at the six fingertip contacts: each contact's
-   point on the object, expressed in its hand's palm frame, against where it was when the lift
-   began.
+5. **hold** — ``hold_s`` seconds;
+6. **verdict** — ``lifted`` when, at the end of the lift, the object had risen at least
+   ``lift_m - drop_tolerance_m``, no longer touched the support and had never moved more than
+   ``drop_tolerance_m`` relative to the hands; ``held`` when that was still so at the end of
+   the hold (the execution's success).  The motion relative to the hands is measured at the six
+   fingertip contacts: each contact's point on the object, expressed in its hand's palm frame,
+   against where it was when the lift began;
+7. **disturbance** — of a held object: a force of ``disturbance_fraction`` times its weight at
+   its centre of mass along +x, -x, +y, -y, +z, -z in turn, ``disturbance_s`` each; a
+   direction is held when the object moved at most ``drop_tolerance_m`` relative to the hands
+   during its push (from where it was when that push began).  It does not change the
+   verdict; the test stops at the first direction that loses the object (2x the tolerance).
 
 Contact model: Bullet multiplies the two bodies' friction coefficients, so the object gets
 its own friction (the object's ``friction``, 0.4 in the catalog as in the paper) and every
@@ -41,6 +46,10 @@ convex decomposition would roll onto a facet, centimetres away from the pose the
 planned for.  Robot self-collision is off in physics (the URDF is loaded without
 ``URDF_USE_SELF_COLLISION``; the planner checks it); robot-object, robot-support and
 object-support contacts are on.
+
+The object's dynamics: its mass, its centre of mass and the diagonal of its inertia tensor
+(world axes, uniform density) are the mesh's (:func:`object_inertia`), whatever the convex
+decomposition's parts; only their shapes collide.
 
 Torques and dynamics: UR5 joint limits (150 Nm shoulder and elbow, 28 Nm wrists); the
 Allegro's rated 0.7 Nm per finger joint (``finger_torque_nm``): six fingertips at mu 0.4 need a
@@ -81,7 +90,8 @@ from .urdf import FINGER_JOINT_NUMBERS, RobotModel
 REST_GAP_M = 2e-4  # the dynamic body starts this far above the support
 HIDDEN_Z_M = -100.0  # the static collision mesh waits here during an execution
 SAMPLE_EVERY = 4  # steps between two measurements of the object relative to the hands
-WRENCH_AXES = ("+fx", "-fx", "+fy", "-fy", "+fz", "-fz", "+tx", "-tx", "+ty", "-ty", "+tz", "-tz")
+DISTURBANCE_AXES = (("+x", (1.0, 0.0, 0.0)), ("-x", (-1.0, 0.0, 0.0)), ("+y", (0.0, 1.0, 0.0)),
+                    ("-y", (0.0, -1.0, 0.0)), ("+z", (0.0, 0.0, 1.0)), ("-z", (0.0, 0.0, -1.0)))
 
 @dataclass
 class ExecutionResult:
@@ -98,7 +108,9 @@ class ExecutionResult:
     ``grip_force_min_n`` / ``grip_force_max_n``: the weakest and strongest fingertip force
     commanded, ``grip_scale``: how much the finger torque limit scaled the forces down (1 = not),
     ``grip_safety``: their friction margin (:class:`GripPlan`);
-    ``contacts_at_end``: fingertips (of 6) touching the object at the end; ``sim_time_s``,
+    ``contacts_at_end``: fingertips (of 6) touching the object at the end; ``disturbance``:
+    None when the test did not run (off, or the object was not held), else {``fraction_of_weight``,
+    ``directions_held``, ``directions``, ``max_slip_m``, ``slip_m``: {axis: slip}}; ``sim_time_s``,
     ``wall_time_s`` (whole call), ``render_time_s``; ``realtime_factor`` = simulated time / wall
     time without rendering; ``cpu_time_s``: processor time of the call (a machine shared with
     other work stretches the wall time, not this); ``phases``: simulated time at the end of each phase; ``frames``: RGB
@@ -124,7 +136,7 @@ class ExecutionResult:
     realtime_factor: float
     cpu_time_s: float
     phases: dict[str, float] = field(default_factory=dict)
-    wrenches: list[str] = field(default_factory=list)
+    disturbance: dict[str, Any] | None = None
     frames: list[np.ndarray] = field(default_factory=list, repr=False)
     q_final: np.ndarray | None = field(default=None, repr=False)
     failure: Failure | None = None
@@ -152,7 +164,7 @@ class ExecutionResult:
             "realtime_factor": round(float(self.realtime_factor), 3),
             "cpu_time_s": round(float(self.cpu_time_s), 4),
             "phases": {k: round(float(v), 4) for k, v in self.phases.items()},
-            "wrenches": list(self.wrenches),
+            "disturbance": self.disturbance,
         }
 
 
@@ -215,6 +227,13 @@ def path_durations(model: RobotModel, path: np.ndarray, arm_speed: float, finger
 # ------------------------------------------------------------------------------------ the run
 def _rot(quat) -> np.ndarray:
     return np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+
+
+def object_inertia(mesh, mass_kg: float) -> np.ndarray:
+    """(3,) the diagonal of ``mesh``'s inertia tensor about its centre of mass, world axes, for
+    ``mass_kg`` (uniform density; a mesh that is not a closed volume: its convex hull's)."""
+    body = mesh if mesh.is_volume else mesh.convex_hull
+    return np.diag(np.asarray(body.moment_inertia, dtype=float)) * (mass_kg / float(body.mass))
 
 
 def _lowest_point(body: int, k: dict) -> float:
@@ -311,12 +330,12 @@ class PhysicsRun:
         p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, **k)
         body = self.body = w.dynamic_object(self.mass)
         links = list(range(-1, p.getNumJoints(body, **k)))
+        # every part's inertial frame is the body's centre of mass with world axes: equal shares
+        # of the mass and of the mesh's own inertia there sum to the object's
         share = self.mass / len(links)
+        inertia = object_inertia(w.object_mesh, self.mass) / len(links)
         for li in links:
-            info = p.getDynamicsInfo(body, li, **k)
-            m0, inertia = info[0], np.asarray(info[2])
-            scale = share / m0 if m0 > 0 else 1.0
-            p.changeDynamics(body, li, mass=share, localInertiaDiagonal=(inertia * scale).tolist(),
+            p.changeDynamics(body, li, mass=share, localInertiaDiagonal=inertia.tolist(),
                              lateralFriction=self.mu, spinningFriction=cfg.spinning_friction_m, rollingFriction=0.0,
                              linearDamping=0.0, angularDamping=0.0, frictionAnchor=0, **k)
         w.reset_dynamic_object()
@@ -437,18 +456,31 @@ class PhysicsRun:
         return int(round(seconds / self.cfg.timestep_s))
 
 
-def _wrench_schedule(cfg, mass_kg: float, rng: np.random.Generator | None) -> list[tuple[str, np.ndarray]]:
-    order = list(WRENCH_AXES)
-    if rng is not None:
-        order = [order[i] for i in rng.permutation(len(order))]
-    f = cfg.test_force_fraction * mass_kg * GRAVITY_M_S2
-    out = []
-    for name in order:
-        v = np.zeros(6)
-        axis = "xyz".index(name[2])
-        v[axis + (3 if name[1] == "t" else 0)] = (1.0 if name[0] == "+" else -1.0) * (f * cfg.test_lever_m if name[1] == "t" else f)
-        out.append((name, v))
-    return out
+def _disturb(s, cfg, mass_kg: float, where: Callable[[], np.ndarray]) -> dict[str, Any]:
+    """The disturbance test of a held object (module docstring, step 7): each axis force in turn,
+    the slip of each push measured from where the object was in the hands when it began
+    (``where()``: the contacts' points on the object in the palm frames, (6, 3))."""
+    force = cfg.disturbance_fraction * mass_kg * GRAVITY_M_S2
+    n = max(1, s.n_steps(cfg.disturbance_s))
+    slips: dict[str, float] = {}
+    for name, d in DISTURBANCE_AXES:
+        start = where()
+        slip = 0.0
+        for i in range(n):
+            pos = p.getBasePositionAndOrientation(s.body, **s.k)[0]
+            p.applyExternalForce(s.body, -1, (force * np.asarray(d)).tolist(), list(pos), p.WORLD_FRAME, **s.k)
+            s.step()
+            if i % SAMPLE_EVERY == 0 or i == n - 1:
+                slip = max(slip, float(np.linalg.norm(where() - start, axis=1).max()))
+                if slip > 2 * cfg.drop_tolerance_m:
+                    break
+        slips[name] = slip
+        if slip > 2 * cfg.drop_tolerance_m:
+            break  # the object is lost: the directions not tried are not held
+    held = sum(v <= cfg.drop_tolerance_m for v in slips.values())
+    return {"fraction_of_weight": float(cfg.disturbance_fraction), "directions_held": int(held),
+            "directions": len(DISTURBANCE_AXES), "max_slip_m": float(max(slips.values())),
+            "slip_m": {k: float(v) for k, v in slips.items()}}
 
 
 GripFn = Callable[[np.ndarray, Any, np.ndarray, float, np.ndarray], GripPlan]
@@ -475,7 +507,7 @@ def execute_grasp(
     ``grip(q_grasp, mesh, com, mass_kg, base_force)``: the controller's :class:`GripPlan` at the
     grasp; ``mass_kg``, ``friction``: the object's mass and Coulomb coefficient; ``record``:
     render frames (``config.fps`` per simulated second; load the World with ``visuals=True`` to
-    see the robot's meshes); ``rng``: shuffles the order of the test wrenches.  Raises
+    see the robot's meshes); ``rng``: unused (the execution is deterministic).  Raises
     :class:`InputError` for a malformed path or a World without object.
     """
     cfg = config
@@ -498,7 +530,8 @@ def execute_grasp(
 
     s = PhysicsRun(world, joints, cfg, mass_kg, friction, record)
     phases: dict[str, float] = {}
-    wrench_names: list[str] = []
+    disturbance = None
+    lift_ok = False
     try:
         s.setup()
         world.set_q(path[0])
@@ -551,10 +584,12 @@ def execute_grasp(
         disp, held_until, dropped = 0.0, s.t, False
         t_lift0 = s.t
 
+        def where() -> np.ndarray:
+            return s.in_palm_frames(obj_pts)
+
         def measure() -> bool:
             nonlocal disp, held_until
-            d = float(np.linalg.norm(s.in_palm_frames(obj_pts) - ref, axis=1).max())
-            disp = max(disp, d)
+            disp = max(disp, float(np.linalg.norm(where() - ref, axis=1).max()))
             if disp <= cfg.drop_tolerance_m:
                 held_until = s.t
             return cfg.stop_on_drop and disp > 2 * cfg.drop_tolerance_m
@@ -575,24 +610,16 @@ def execute_grasp(
                 dropped = True
                 break
         phases["lift"] = s.t
+        if not dropped:
+            measure()
+            lift_ok = (disp <= cfg.drop_tolerance_m and s.object_pose()[0][2] - start_z >= cfg.lift_m - cfg.drop_tolerance_m
+                       and not s.touches_support())
 
-        # hold, optionally with test wrenches
+        # hold
         if not dropped:
             q_top = lift_targets[-1]
             s.command(q_top, force=force)
-            n_hold = s.n_steps(cfg.hold_s)
-            schedule = _wrench_schedule(cfg, mass_kg, rng) if cfg.test_wrenches else []
-            per = max(1, n_hold // len(schedule)) if schedule else n_hold + 1
-            for i in range(n_hold):
-                if schedule and i // per < len(schedule):
-                    name, v = schedule[i // per]
-                    if i % per == 0:
-                        wrench_names.append(name)
-                    pos = p.getBasePositionAndOrientation(s.body, **s.k)[0]
-                    if np.any(v[:3]):
-                        p.applyExternalForce(s.body, -1, v[:3].tolist(), list(pos), p.WORLD_FRAME, **s.k)
-                    else:
-                        p.applyExternalTorque(s.body, -1, v[3:].tolist(), p.WORLD_FRAME, **s.k)
+            for i in range(s.n_steps(cfg.hold_s)):
                 s.step()
                 if i % SAMPLE_EVERY == 0 and measure():
                     dropped = True
@@ -604,6 +631,13 @@ def execute_grasp(
         rise = float(end_pos[2] - start_z)
         on_support = s.touches_support()
         touching = s.touching_fingers()
+        held = (lift_ok and not dropped and "hold" in phases and disp <= cfg.drop_tolerance_m and not on_support
+                and rise >= cfg.lift_m - cfg.drop_tolerance_m)
+
+        # disturbance: the held object pushed along each axis in turn
+        if held and cfg.disturbance_fraction > 0:
+            disturbance = _disturb(s, cfg, mass_kg, where)
+            phases["disturbance"] = s.t
     finally:
         q_final = s.teardown()
 
@@ -624,15 +658,18 @@ def execute_grasp(
     elif on_support:
         failure = Failure.ON_SUPPORT
         reason = "object still touches the support"
+    elif not lift_ok:
+        failure = Failure.NOT_RAISED
+        reason = "the object was not clear of the support, within the tolerance, when the lift ended"
     else:
         reason = ""
     wall = time.perf_counter() - t_wall
     cpu = time.process_time() - t_cpu
     sim = s.t
     return ExecutionResult(
-        lifted=failure is None,
+        lifted=lift_ok and settle_move <= SETTLE_MOVE_TOL_M and settle_turn <= SETTLE_TURN_TOL_DEG,
         reason=reason,
-        held=not dropped and "hold" in phases and disp <= cfg.drop_tolerance_m,
+        held=failure is None,
         lift_height_m=rise,
         object_displacement_m=disp,
         held_s=max(0.0, held_until - t_lift0),
@@ -649,7 +686,7 @@ def execute_grasp(
         realtime_factor=sim / max(wall - s.render_s, 1e-9),
         cpu_time_s=cpu,
         phases=phases,
-        wrenches=wrench_names,
+        disturbance=disturbance,
         frames=s.frames,
         q_final=q_final,
         failure=failure,

@@ -1,10 +1,13 @@
 """The holding screen between IK and planning: can the six fingertips at the IK solution carry
-the object's weight inside their friction cones with the controller's finger torque?
+the object and resist a push?
 
-A linear program over the finger Jacobians (:func:`~toolkit.robot.grip.holding_torque`) gives
-the least torque of the most loaded finger joint; above the controller's limit the grasp drops
-whatever the controller does.  What happens to a refused solution (skipped, kept for later) is
-the query's decision (:func:`toolkit.query.run_query`).
+The holding margin (:func:`~toolkit.robot.grip.holding_margin`, linear programs over the
+friction cones and the finger Jacobians) is, per world axis direction, the largest force at
+the centre of mass, in object weights, that the fingertips resist on top of the weight with
+the controller's finger torque.  The solution passes when it carries the metric's
+``gravity_threshold`` weights and resists its ``disturbance_threshold`` along every axis
+(:func:`~toolkit.contacts.metric.holding_requirement`).  What happens to a refused solution
+(never executed, or kept for later) is the query's decision (:func:`toolkit.query.run_query`).
 """
 
 from __future__ import annotations
@@ -15,23 +18,35 @@ from .session import Session
 
 
 class HoldingScreen:
-    """``limit_nm``: the most torque of a finger joint; ``mu``: the friction the query assumes."""
+    """``requirement``: a :class:`~toolkit.contacts.metric.HoldingRequirement`; ``limit_nm``: the
+    controller's finger torque (used when the requirement names none); ``mu``: the friction
+    the query assumes."""
 
     name = "holding"
 
-    def __init__(self, limit_nm: float, mu: float):
-        self.limit_nm = float(limit_nm)
+    def __init__(self, requirement, limit_nm: float, mu: float):
+        self.req = requirement
+        self.limit_nm = float(requirement.torque_limit_nm or limit_nm)
         self.mu = float(mu)
 
     def __repr__(self) -> str:
-        return f"HoldingScreen(limit_nm={self.limit_nm:g}, mu={self.mu:g})"
+        r = self.req
+        return (f"HoldingScreen(gravity >= {r.gravity_threshold:g}, disturbance >= {r.disturbance_threshold:g}, "
+                f"limit_nm={self.limit_nm:g}, mu={self.mu:g})")
+
+    def margin(self, q, session: Session):
+        return session.holding_margin(q, self.mu, self.limit_nm, self.req.min_normal_n)
 
     def run(self, candidate: Candidate, session: Session) -> HoldOutcome:
-        tau = session.holding_torque(candidate.ik.q, self.mu)
-        if tau <= self.limit_nm:
-            return HoldOutcome(torque_nm=tau, limit_nm=self.limit_nm)
-        return HoldOutcome(
-            failure=Failure.CANNOT_CARRY, torque_nm=tau, limit_nm=self.limit_nm,
-            reason=f"the fingertips cannot carry {session.obj.mass_kg:g} kg with {self.limit_nm:g} N m per finger joint "
-            f"(they need {tau:.2f} N m)",
-        )
+        h = self.margin(candidate.ik.q, session)
+        r = self.req
+        if h.passes(r.gravity_threshold, r.disturbance_threshold):
+            return HoldOutcome(margin=h)
+        m = session.obj.mass_kg
+        if h.gravity < r.gravity_threshold:
+            why = (f"the fingertips carry {h.gravity:.2f} of the {m:g} kg object's weight with {self.limit_nm:g} N m "
+                   f"per finger joint (need {r.gravity_threshold:g})")
+        else:
+            why = (f"the fingertips resist {h.margin:.2f} weights along {h.worst_direction} on top of the weight "
+                   f"(need {r.disturbance_threshold:g})")
+        return HoldOutcome(failure=Failure.CANNOT_CARRY, margin=h, reason=why)

@@ -61,11 +61,9 @@ class IKOutcome(Outcome):
 
 @dataclass(frozen=True, kw_only=True)
 class HoldOutcome(Outcome):
-    """The least finger-joint torque with which the fingertips carry the object's weight at the
-    IK solution (``inf``: with none), against the controller's limit."""
+    """The holding margin at the IK solution (:class:`~toolkit.robot.grip.HoldingMargin`)."""
 
-    torque_nm: float
-    limit_nm: float
+    margin: object
 
 
 @dataclass(frozen=True, kw_only=True)

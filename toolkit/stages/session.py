@@ -37,6 +37,7 @@ class QueryState:
     n_plans: int = 0
     clearance: dict = field(default_factory=dict)  # clearance_m -> {side: Clearance}
     held: tuple | None = None  # (q bytes, mu, N m): the last holding torque
+    margins: dict = field(default_factory=dict)  # (q bytes, mu, limit, least normal) -> HoldingMargin
 
 
 class Session:
@@ -146,6 +147,19 @@ class Session:
             hit = self.query.clearance[clearance_m] = {
                 s: Clearance(self.kin, s, sdf, w.support_top_z, self.model.touch_links[s], clearance_m) for s in SIDES
             }
+        return hit
+
+    def holding_margin(self, q_model: np.ndarray, mu: float, torque_limit_nm: float, min_normal_n: float):
+        """:func:`~toolkit.robot.grip.grasp_holding_margin` of the six fingertips at ``q_model``
+        on the query's object (its mass and centre of mass); answers are kept for the query
+        (the screen, the result and the execution ask of the same solution)."""
+        from ..robot.grip import grasp_holding_margin
+
+        key = (np.asarray(q_model, dtype=float).tobytes(), float(mu), float(torque_limit_nm), float(min_normal_n))
+        hit = self.query.margins.get(key)
+        if hit is None:
+            hit = self.query.margins[key] = grasp_holding_margin(
+                self.joints, q_model, self.world.object_mesh, self.obj.mass_kg, mu, torque_limit_nm, min_normal_n)
         return hit
 
     def holding_torque(self, q_model: np.ndarray, mu: float) -> float:
