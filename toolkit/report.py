@@ -514,8 +514,13 @@ def write_report_md(trials: list[Trial], rows: list[dict[str, Any]], pngs: dict[
         "IK was solved (PyBullet forward kinematics within 5 mm, no collision). "
         + ("Path % of IK: of the IK-solved trials, those with a collision-free path from home (re-checked at 1 cm "
            "of link motion). " if plan else "")
-        + ("Lift % of path: of those, the trials whose object rose 10 cm and stayed in the hands for 2 s in "
-           "physics. " if lift else "")
+        + ("Lift % of path: of those, the trials whose object rose 10 cm with the hands in physics; held %: "
+           "those still in the hands (within 2 cm) after the 2 s hold, the execution's success; pushes held % of "
+           "held: of the held, those that kept every push of the disturbance test (a fraction of the weight along "
+           "each axis). " if lift else "")
+        + ("Holding margin: at the IK solution, the force in object weights the fingertips resist on top of the "
+           "weight along the worst axis, inside their friction cones with the rated finger torque (negative: the "
+           "weight alone is too much). " if ik else "")
         + "Times in ms: contact search (cloud to force-closure search) mean, IK"
         + (" and planning" if plan else "") + " median, whole query mean, each over the trials that ran the stage. "
         "All rows are in `summary.csv`, LaTeX in `tables.tex`.",
