@@ -421,6 +421,42 @@ def test_holding_screen_refuses_grips_the_fingers_cannot_carry(planned):
         assert not no_exec.skip_unheld(cand)
 
 
+def test_rank_holdable_plans_the_solutions_that_passed_by_margin(planned):
+    """search.rank_holdable k: a solution that passes the holding screen is kept, not planned,
+    until k have passed (the search ends); then they are planned largest margin first until
+    one is executed, which is the grasp reported."""
+    from toolkit.pipeline import resolve_pipeline
+    from toolkit.stages import Candidate, IKOutcome, Session
+
+    obj, res = planned
+    q = np.array(res.ik["q"])
+    stages = ("contacts", "ik", "plan", "execute")
+    pipe = resolve_pipeline({"search": {"rank_holdable": 2, "ik_alternatives": 0}})
+    with Session() as session:
+        query = _query(obj, pipe, stages, session)
+        cands = [Candidate(res.grasp).with_ik(IKOutcome(q=q + 0.0, max_error_m=0.001, iterations=1)) for _ in range(3)]
+        query.ranked = [(-0.6, 0, cands[0], "ax0", "tr0"), (-1.4, 1, cands[1], "ax1", "tr1"), (-0.9, 2, cands[2], "ax2", "tr2")]
+        ran = []
+
+        def plan_and_execute(c):
+            ran.append(c)
+            query.stop = len(ran) == 2  # the second planned is executed
+            return False
+
+        query.plan_and_execute = plan_and_execute
+        query.try_ranked()
+        assert ran == [cands[1], cands[2]] and query.ranked == []
+        assert query.result.approach_axis == "ax2" and query.result.trace == "tr2"
+        # one that passes the screen is kept while fewer than k have passed
+        query2 = _query(obj, pipe, stages, session)
+        query2.where = ("ax", "tr")
+        query2.plan_candidate = lambda c, screen=True: pytest.fail("planned before k solutions passed")
+        query2.ik.run = lambda cand, s: IKOutcome(q=q, max_error_m=0.001, iterations=1)
+        assert not query2.try_candidate(res.grasp) and len(query2.ranked) == 1 and not query2.enough
+        assert not query2.try_candidate(res.grasp) and query2.enough
+        assert query2.ranked[0][0] == -session.holding_margin(q, 0.4, query2.hold.limit_nm, query2.hold.req.min_normal_n).margin
+
+
 @pytest.mark.slow
 def test_a_grasp_too_heavy_for_the_fingers_is_never_executed_unless_asked(planned):
     """A 40 kg rugby ball: every IK solution fails the holding screen.  By default none is

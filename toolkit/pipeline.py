@@ -55,6 +55,10 @@ class SearchConfig(BaseModel):
         False, description="a refused solution may still be executed: after screen_max_skips refusals the screen is "
         "off, and when the search ends without an execution the refused ones are planned, largest margin first",
     )
+    rank_holdable: int = Field(
+        3, ge=1, le=20, description="with stage execute: collect this many IK solutions that pass the holding screen, "
+        "then plan and execute them by margin, largest first (1: the first that passes)",
+    )
     screen_max_skips: int = Field(
         5, ge=0, description="with execute_unholdable: after this many refused solutions the screen is off (the next "
         "IK solution is planned and executed, its verdict the physical one)",

@@ -14,7 +14,9 @@ call one another.  The loop, in order:
 4. the solution is planned; when no path is found, other IK solutions of the same contacts
    are planned (``search.ik_alternatives`` per hand) before the search moves on;
 5. a planned grasp is executed, and its verdict ends the query (the lift is the test of the
-   planned grasp, not a filter on candidates);
+   planned grasp, not a filter on candidates); with ``search.rank_holdable`` k > 1 the search
+   first collects k solutions that pass the holding screen, then plans them by margin,
+   largest first;
 6. with ``execute_unholdable``, when the search ends without an execution, the refused
    solutions are planned by their margin, largest first, and the first with a path is
    executed.
@@ -95,6 +97,9 @@ class _Query:
         self.unheld = 0  # IK solutions the holding screen refused
         self.plans_tried = 0
         self.fallbacks: list = []  # (-margin, order, candidate) of each refused solution
+        self.ranked: list = []  # (-margin, order, candidate, axis, trace) of solutions that passed, to rank
+        self.enough = False  # search.rank_holdable solutions passed: the search ends, they are planned
+        self.where = None  # (axis, trace) of the candidate being tried
         self.exclusion: TripletExclusion | None = None
         self.sc = SearchCounts()
         self.frames: list = []  # of the execution, with record
@@ -183,12 +188,13 @@ class _Query:
                         self.report(grasp, axis, trace)
                     if not robot:
                         break
+                    self.where = (axis, trace)
                     ok = self.try_candidate(grasp)
                     n_candidates += 1
                     if ok or self.stop:  # report the grasp that was executed, held or not
                         self.report(grasp, axis, trace)
                         break
-                    if n_candidates >= max_candidates:
+                    if n_candidates >= max_candidates or self.enough:
                         break
                 timings.triplets += (trip["right"].elapsed_s + trip["left"].elapsed_s) * 1e3
                 timings.grasp_search += (sc.search_s - s_before) * 1e3
@@ -197,10 +203,12 @@ class _Query:
                 counts["triplets_left"] += nl
                 if nr and nl:
                     self.passed("triplets")
-                if self.done() or n_candidates >= max_candidates or time.perf_counter() > deadline:
+                if self.done() or self.enough or n_candidates >= max_candidates or time.perf_counter() > deadline:
                     break
-            if self.done() or time.perf_counter() > deadline:
+            if self.done() or self.enough or time.perf_counter() > deadline:
                 break
+        if robot and self.ranked and not self.stop:
+            self.try_ranked()
         if robot and self.deepest < self.goal:
             fallback = self.try_fallback()
             if fallback is not None:
@@ -248,7 +256,27 @@ class _Query:
         cand = Candidate(grasp).with_ik(out)
         if self.skip_unheld(cand):
             return False
+        rank = self.search_cfg.rank_holdable
+        if self.hold is not None and rank > 1:
+            h = self.hold.margin(cand.ik.q, self.session)
+            self.ranked.append((-h.margin, len(self.ranked), cand, *self.where))
+            self.enough = len(self.ranked) >= rank
+            return False
         return self.plan_candidate(cand)
+
+    def try_ranked(self) -> None:
+        """Plan the solutions that passed the holding screen (``search.rank_holdable``) by their
+        margin, largest first, until one is executed; it is the grasp reported."""
+        kept, self.ranked = sorted(self.ranked, key=lambda r: r[:2]), []
+        for _, _, cand, axis, trace in kept:
+            self.result.ik = self.ik_record(cand.ik)
+            ok = self.plan_candidate(cand)
+            if ok or self.stop:
+                self.report(cand.grasp, axis, trace)
+                return
+        _, _, cand, axis, trace = kept[0]
+        self.result.ik = self.ik_record(cand.ik)
+        self.report(cand.grasp, axis, trace)
 
     def plan_candidate(self, cand, screen: bool = True) -> bool:
         """Plan (and execute) the candidate's IK solution; when no path is found, the same
