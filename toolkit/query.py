@@ -266,7 +266,8 @@ class _Query:
 
     def try_ranked(self) -> None:
         """Plan the solutions that passed the holding screen (``search.rank_holdable``) by their
-        margin, largest first, until one is executed; it is the grasp reported."""
+        margin, largest first, until one is executed; it is the grasp reported.  When none of
+        them has a path the query ends there: the search is not resumed."""
         kept, self.ranked = sorted(self.ranked, key=lambda r: r[:2]), []
         for _, _, cand, axis, trace in kept:
             self.result.ik = self.ik_record(cand.ik)
