@@ -4,7 +4,7 @@
 # Every variant runs the same search (the holding screen depends on the finger torque, which all
 # three share), so trial t of an object executes the same grasp under each controller; the report's
 # funnel and summary.csv count lifted, held (2 s) and every push of the disturbance test held.
-# About 15 minutes on 2 cores.
+# About 9 minutes on 2 cores (108 trials).
 name: controllers
 objects: [angrybird, bunny, football, ironmanmask, pan, rugbyball,
           gen0-00-superquadric, gen0-01-box, gen0-02-prism, gen0-03-torus, gen0-04-capsule, gen0-05-blob]
