@@ -70,11 +70,12 @@ def test_holding_margin_is_what_the_friction_and_the_torque_allow():
     half = holding_margin(pts, inward, np.zeros(3), 0.5, 0.4, jac, 0.7, 1.0)
     assert half.gravity == pytest.approx(2 * h.gravity, rel=1e-6)
     heavy = holding_margin(pts, inward, np.zeros(3), 2.0, 0.4, jac, 0.7, 1.0)
-    assert heavy.worst_direction == "-z" and heavy.margin < 0
+    assert heavy.worst_direction == "-z" and heavy.margin < 0 and list(heavy.per_direction) == ["-z"]
     assert heavy.margin == pytest.approx(16.8 / (2 * w) - 1, rel=1e-6)
     for weaker in (holding_margin(pts, inward, np.zeros(3), 1.0, 0.2, jac, 0.7, 1.0),
                    holding_margin(pts, inward, np.zeros(3), 1.0, 0.4, jac, 0.35, 1.0)):
-        assert all(weaker.per_direction[d] <= h.per_direction[d] + 1e-9 for d in h.per_direction)
+        assert weaker.margin <= h.margin + 1e-9
+        assert all(weaker.per_direction[d] <= h.per_direction[d] + 1e-9 for d in weaker.per_direction)
     doc = h.to_json()
     assert set(doc) == {"margin", "worst_direction", "torque_limit_nm", "min_normal_n"}
     assert doc["worst_direction"] in ([1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0])

@@ -313,9 +313,10 @@ class HoldingMargin:
     """How much the fingertips can resist at one hand configuration (:func:`holding_margin`).
 
     ``per_direction``: {axis name: the largest force along that axis, in object weights, that
-    the contacts resist at the centre of mass on top of the weight}; ``margin``: the least of
-    them, along ``worst_direction`` (negative: the weight alone is too much); ``gravity``: the
-    weights carried with no disturbance (1 + the ``-z`` value)."""
+    the contacts resist at the centre of mass on top of the weight}, only ``-z`` when the
+    weight alone is too much; ``margin``: the least of them, along ``worst_direction``
+    (negative: the weight alone is too much, by that many weights); ``gravity``: the weights
+    carried with no disturbance (1 + the ``-z`` value)."""
 
     margin: float
     worst_direction: str
@@ -381,11 +382,15 @@ def holding_margin(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass
     c[-1] = -1.0
     bounds = [(0, None)] * n + [(MARGIN_FLOOR, MARGIN_CEILING)]
     per = {}
-    for name, d in AXIS_DIRECTIONS:
+    # gravity first: when the weight alone is too much, the margin is that and nothing else counts
+    for name, d in sorted(AXIS_DIRECTIONS, key=lambda a: a[0] != "-z"):
         A_eq[:3, -1] = weight * np.asarray(d)
         res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
         per[name] = float(res.x[-1]) if res.status == 0 else MARGIN_FLOOR
-    worst = "-z" if per["-z"] < 0 else min(per, key=per.get)
+        if per["-z"] < 0:
+            return HoldingMargin(per["-z"], "-z", per, float(torque_limit_nm), float(min_normal_n))
+    per = {name: per[name] for name, _ in AXIS_DIRECTIONS}
+    worst = min(per, key=per.get)
     return HoldingMargin(per[worst], worst, per, float(torque_limit_nm), float(min_normal_n))
 
 
