@@ -82,7 +82,7 @@ from ..errors import InputError
 from ..failures import Failure
 from ..tolerances import LIFT_TOL_M, SETTLE_MOVE_TOL_M, SETTLE_TURN_TOL_DEG
 from .description import FINGERS, SIDES
-from .grip import GRAVITY_M_S2, GripPlan
+from .grip import AXIS_DIRECTIONS, GRAVITY_M_S2, GripPlan
 from .kinematics import RobotJoints
 from .pregrasp import palm_height_error, palm_lift_waypoints
 from .urdf import FINGER_JOINT_NUMBERS, RobotModel
@@ -90,8 +90,6 @@ from .urdf import FINGER_JOINT_NUMBERS, RobotModel
 REST_GAP_M = 2e-4  # the dynamic body starts this far above the support
 HIDDEN_Z_M = -100.0  # the static collision mesh waits here during an execution
 SAMPLE_EVERY = 4  # steps between two measurements of the object relative to the hands
-DISTURBANCE_AXES = (("+x", (1.0, 0.0, 0.0)), ("-x", (-1.0, 0.0, 0.0)), ("+y", (0.0, 1.0, 0.0)),
-                    ("-y", (0.0, -1.0, 0.0)), ("+z", (0.0, 0.0, 1.0)), ("-z", (0.0, 0.0, -1.0)))
 
 @dataclass
 class ExecutionResult:
@@ -456,6 +454,34 @@ class PhysicsRun:
         return int(round(seconds / self.cfg.timestep_s))
 
 
+def _verdict(cfg, settle_move: float, settle_turn: float, lift_error: float, disp: float, rise: float,
+             on_support: bool, lift_ok: bool) -> tuple[Failure | None, str]:
+    """(failure, reason) of an execution (module docstring, step 6): None and "" when held."""
+    failure = None
+    if settle_move > SETTLE_MOVE_TOL_M or settle_turn > SETTLE_TURN_TOL_DEG:
+        failure = Failure.NOT_AT_REST
+        reason = (f"the object is not at rest on its support: it moved {settle_move * 1e3:.0f} mm and turned "
+                  f"{settle_turn:.0f} deg while settling, before the robot moved (the grasp was planned on its pose)")
+    elif lift_error > LIFT_TOL_M:
+        failure = Failure.PALMS_CANNOT_LIFT
+        reason = f"the arms cannot raise the palms {cfg.lift_m * 1e3:.0f} mm (kinematic error {lift_error * 1e3:.0f} mm)"
+    elif disp > cfg.drop_tolerance_m:
+        failure = Failure.SLIPPED
+        reason = f"object moved {disp * 1e3:.0f} mm relative to the hands (tolerance {cfg.drop_tolerance_m * 1e3:.0f} mm)"
+    elif rise < cfg.lift_m - cfg.drop_tolerance_m:
+        failure = Failure.NOT_RAISED
+        reason = f"object rose {rise * 1e3:.0f} mm of {cfg.lift_m * 1e3:.0f} mm"
+    elif on_support:
+        failure = Failure.ON_SUPPORT
+        reason = "object still touches the support"
+    elif not lift_ok:
+        failure = Failure.NOT_RAISED
+        reason = "the object was not clear of the support, within the tolerance, when the lift ended"
+    else:
+        reason = ""
+    return failure, reason
+
+
 def _disturb(s, cfg, mass_kg: float, where: Callable[[], np.ndarray]) -> dict[str, Any]:
     """The disturbance test of a held object (module docstring, step 7): each axis force in turn,
     the slip of each push measured from where the object was in the hands when it began
@@ -463,7 +489,7 @@ def _disturb(s, cfg, mass_kg: float, where: Callable[[], np.ndarray]) -> dict[st
     force = cfg.disturbance_fraction * mass_kg * GRAVITY_M_S2
     n = max(1, s.n_steps(cfg.disturbance_s))
     slips: dict[str, float] = {}
-    for name, d in DISTURBANCE_AXES:
+    for name, d in AXIS_DIRECTIONS:
         start = where()
         slip = 0.0
         for i in range(n):
@@ -479,7 +505,7 @@ def _disturb(s, cfg, mass_kg: float, where: Callable[[], np.ndarray]) -> dict[st
             break  # the object is lost: the directions not tried are not held
     held = sum(v <= cfg.drop_tolerance_m for v in slips.values())
     return {"fraction_of_weight": float(cfg.disturbance_fraction), "directions_held": int(held),
-            "directions": len(DISTURBANCE_AXES), "max_slip_m": float(max(slips.values())),
+            "directions": len(AXIS_DIRECTIONS), "max_slip_m": float(max(slips.values())),
             "slip_m": {k: float(v) for k, v in slips.items()}}
 
 
@@ -631,43 +657,20 @@ def execute_grasp(
         rise = float(end_pos[2] - start_z)
         on_support = s.touches_support()
         touching = s.touching_fingers()
-        held = (lift_ok and not dropped and "hold" in phases and disp <= cfg.drop_tolerance_m and not on_support
-                and rise >= cfg.lift_m - cfg.drop_tolerance_m)
+        failure, reason = _verdict(cfg, settle_move, settle_turn, lift_error, disp, rise, on_support, lift_ok)
 
         # disturbance: the held object pushed along each axis in turn
-        if held and cfg.disturbance_fraction > 0:
+        if failure is None and cfg.disturbance_fraction > 0:
             disturbance = _disturb(s, cfg, mass_kg, where)
             phases["disturbance"] = s.t
     finally:
         q_final = s.teardown()
 
-    failure = None
-    if settle_move > SETTLE_MOVE_TOL_M or settle_turn > SETTLE_TURN_TOL_DEG:
-        failure = Failure.NOT_AT_REST
-        reason = (f"the object is not at rest on its support: it moved {settle_move * 1e3:.0f} mm and turned "
-                  f"{settle_turn:.0f} deg while settling, before the robot moved (the grasp was planned on its pose)")
-    elif lift_error > LIFT_TOL_M:
-        failure = Failure.PALMS_CANNOT_LIFT
-        reason = f"the arms cannot raise the palms {cfg.lift_m * 1e3:.0f} mm (kinematic error {lift_error * 1e3:.0f} mm)"
-    elif disp > cfg.drop_tolerance_m:
-        failure = Failure.SLIPPED
-        reason = f"object moved {disp * 1e3:.0f} mm relative to the hands (tolerance {cfg.drop_tolerance_m * 1e3:.0f} mm)"
-    elif rise < cfg.lift_m - cfg.drop_tolerance_m:
-        failure = Failure.NOT_RAISED
-        reason = f"object rose {rise * 1e3:.0f} mm of {cfg.lift_m * 1e3:.0f} mm"
-    elif on_support:
-        failure = Failure.ON_SUPPORT
-        reason = "object still touches the support"
-    elif not lift_ok:
-        failure = Failure.NOT_RAISED
-        reason = "the object was not clear of the support, within the tolerance, when the lift ended"
-    else:
-        reason = ""
     wall = time.perf_counter() - t_wall
     cpu = time.process_time() - t_cpu
     sim = s.t
     return ExecutionResult(
-        lifted=lift_ok and settle_move <= SETTLE_MOVE_TOL_M and settle_turn <= SETTLE_TURN_TOL_DEG,
+        lifted=lift_ok and failure is not Failure.NOT_AT_REST,
         reason=reason,
         held=failure is None,
         lift_height_m=rise,
