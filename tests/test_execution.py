@@ -141,14 +141,14 @@ def _joints(world) -> RobotJoints:
     return RobotJoints.create(world.model, load_kinematics())
 
 
-def execute(world, path, mass_kg: float, friction: float = 0.4, controller: str = "balanced_grip", rng=None,
+def execute(world, path, mass_kg: float, friction: float = 0.4, controller: str = "balanced_grip",
             record: bool = False, **cfg) -> ExecutionResult:
     """The grasp run by a controller as the execute stage runs it (the grip planned with the
     object's own friction); no disturbance test unless asked for."""
     cfg.setdefault("disturbance_fraction", 0.0)
     c = CONTROLLER.build({"name": controller, **cfg})
     return c.execute(world, np.atleast_2d(path), mass_kg=mass_kg, friction=friction, assumed_mu=friction,
-                     kinematics=_joints(world), record=record, rng=rng)
+                     kinematics=_joints(world), record=record)
 
 
 def test_controller_config_is_strict_and_frozen():

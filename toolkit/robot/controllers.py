@@ -131,12 +131,12 @@ class _SqueezeController(Strategy):
         return grip
 
     def execute(self, world, path: np.ndarray, *, mass_kg: float, friction: float, assumed_mu: float, kinematics,
-                record: bool = False, rng: np.random.Generator | None = None):
+                record: bool = False):
         from .physics import execute_grasp
 
         grip = self.grip_fn(kinematics, assumed_mu)
         return execute_grasp(world, path, joints=kinematics, config=self.config, grip=grip, mass_kg=mass_kg,
-                             friction=friction, record=record, rng=rng)
+                             friction=friction, record=record)
 
     def _params(self, mu: float, balanced: bool, **extra) -> GripParams:
         c = self.config

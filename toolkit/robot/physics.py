@@ -522,7 +522,6 @@ def execute_grasp(
     mass_kg: float,
     friction: float,
     record: bool = False,
-    rng: np.random.Generator | None = None,
 ) -> ExecutionResult:
     """Execute a grasp in ``world`` (a :class:`~toolkit.robot.world.World` with the object loaded
     by ``load_object`` and, normally, its support): follow ``path`` ((k, n) joint waypoints in
@@ -533,7 +532,7 @@ def execute_grasp(
     ``grip(q_grasp, mesh, com, mass_kg, base_force)``: the controller's :class:`GripPlan` at the
     grasp; ``mass_kg``, ``friction``: the object's mass and Coulomb coefficient; ``record``:
     render frames (``config.fps`` per simulated second; load the World with ``visuals=True`` to
-    see the robot's meshes); ``rng``: unused (the execution is deterministic).  Raises
+    see the robot's meshes).  Raises
     :class:`InputError` for a malformed path or a World without object.
     """
     cfg = config

@@ -27,6 +27,5 @@ class ExecuteStage:
         tau = session.holding_torque(waypoints[-1], self.mu)
         obj = session.obj
         ex = self.controller.execute(session.world, waypoints, mass_kg=obj.mass_kg, friction=obj.friction,
-                                     assumed_mu=self.mu, kinematics=session.joints, record=session.query.record,
-                                     rng=session.execution_rng())
+                                     assumed_mu=self.mu, kinematics=session.joints, record=session.query.record)
         return ExecuteOutcome(failure=ex.failure, reason=ex.reason, execution=ex, holding_torque_nm=tau)

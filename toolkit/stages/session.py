@@ -132,9 +132,6 @@ class Session:
         self.query.n_plans += 1
         return seed
 
-    def execution_rng(self) -> np.random.Generator:
-        return np.random.default_rng(np.random.SeedSequence(self.query.seed).spawn(4)[3])
-
     def clearance(self, clearance_m: float) -> dict:
         """{side: :class:`~toolkit.robot.clearance.Clearance`} of the query's object and support
         for the IK's clearance terms (built once per query and clearance)."""
