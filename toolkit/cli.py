@@ -198,9 +198,10 @@ def _print_summary(doc: dict, notes: dict | None = None) -> None:
                   f"{ik['max_error_m'] * 1e3:.1f} mm, {ik['iterations']} iterations")
     h = g.get("holding") if g else None
     if h:
-        axis = "xyz"[int(np.argmax(np.abs(h["worst_direction"])))]
-        sign = "+" if max(h["worst_direction"], key=abs) > 0 else "-"
-        con.print(f"holding margin: {h['margin']:.2f} object weights on top of the weight, worst along {sign}{axis} "
+        from .result import axis_name
+
+        con.print(f"holding margin: {h['margin']:.2f} object weights on top of the weight, worst along "
+                  f"{axis_name(h['worst_direction'])} "
                   f"({h['torque_limit_nm']:g} N m per finger joint, at least {h['min_normal_n']:g} N per fingertip)")
     for stage in ("holding", "planning", "execution"):
         if notes and stage in notes:

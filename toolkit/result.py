@@ -34,6 +34,12 @@ class Timings:
         return {f.name: round(float(getattr(self, f.name)), 3) for f in fields(self)}
 
 
+def axis_name(v) -> str:
+    """'+x' ... '-z' of a unit axis vector (``grasp.holding.worst_direction``)."""
+    i = max(range(3), key=lambda k: abs(v[k]))
+    return ("+" if v[i] > 0 else "-") + "xyz"[i]
+
+
 def _l(a) -> list[float]:
     return [float(x) for x in np.asarray(a, dtype=float).ravel()]
 

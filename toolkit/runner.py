@@ -61,7 +61,7 @@ from typing import Any
 
 from .errors import ConfigError, ToolkitError
 from .experiment import RAY_MISSING, Experiment, ExecutorSpec, ObjectRef, load_experiment, ray_available
-from .result import Timings
+from .result import Timings, axis_name
 
 COUNT_KEYS = ("slices_right", "slices_left", "triplets_right", "triplets_left", "pairs_tested", "fc_pairs", "ik_calls")
 TIMING_KEYS = tuple(f.name for f in fields(Timings))
@@ -181,7 +181,7 @@ def result_row(task: TrialTask, res) -> dict[str, str]:
             row["path_length"] = _f(np.linalg.norm(np.diff(np.asarray(wps, float), axis=0), axis=1).sum())
     if res.holding is not None:
         row["holding_margin"] = _f(res.holding["margin"])
-        row["holding_worst"] = _axis_name(res.holding["worst_direction"])
+        row["holding_worst"] = axis_name(res.holding["worst_direction"])
     if "execute" in res.stages and res.execution is not None:
         ex = res.execution
         row["lifted"] = _b(ex["lifted"])
@@ -198,12 +198,6 @@ def result_row(task: TrialTask, res) -> dict[str, str]:
         row[k] = str(int(res.counts.get(k, 0)))
     row["n_points"] = str(int(res.n_points))
     return row
-
-
-def _axis_name(v) -> str:
-    """'+x' ... '-z' of a unit axis vector."""
-    i = max(range(3), key=lambda k: abs(v[k]))
-    return ("+" if v[i] > 0 else "-") + "xyz"[i]
 
 
 def crash_row(task: TrialTask, exc: BaseException | str) -> dict[str, str]:

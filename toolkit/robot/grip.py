@@ -60,6 +60,11 @@ def inward_normals(mesh, points: np.ndarray, fallback: np.ndarray) -> np.ndarray
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
+def mesh_com(mesh) -> np.ndarray:
+    """(3,) the centre of mass of ``mesh`` (uniform density), its centroid when it is no volume."""
+    return np.asarray(mesh.center_mass if mesh.is_volume else mesh.centroid, dtype=float)
+
+
 def _tangents(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     t1 = np.cross(u, a)
@@ -187,9 +192,8 @@ def holding_torque(robot: RobotJoints, q: np.ndarray, mesh, mass_kg: float, mu: 
     controller does."""
     pts, pad = pad_normals(robot, q)
     inward = inward_normals(mesh, pts, pad)
-    com = np.asarray(mesh.center_mass if mesh.is_volume else mesh.centroid, dtype=float)
     load = np.array([0.0, 0.0, mass_kg * GRAVITY_M_S2])
-    out = balanced_grip_forces(pts, inward, com, load, mu, min_normal, contact_jacobians(robot, q))
+    out = balanced_grip_forces(pts, inward, mesh_com(mesh), load, mu, min_normal, contact_jacobians(robot, q))
     return np.inf if out is None else float(out[1])
 
 
@@ -395,14 +399,13 @@ def holding_margin(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass
 
 
 def grasp_holding_margin(robot: RobotJoints, q: np.ndarray, mesh, mass_kg: float, mu: float, torque_limit_nm: float,
-                         min_normal_n: float, com: np.ndarray | None = None) -> HoldingMargin:
+                         min_normal_n: float) -> HoldingMargin:
     """:func:`holding_margin` of the six fingertips at ``q`` (model order) on ``mesh`` (world
-    frame; the centre of mass ``com``, by default the mesh's)."""
+    frame, its centre of mass)."""
     pts, pad = pad_normals(robot, q)
     inward = inward_normals(mesh, pts, pad)
-    if com is None:
-        com = np.asarray(mesh.center_mass if mesh.is_volume else mesh.centroid, dtype=float)
-    return holding_margin(pts, inward, com, mass_kg, mu, contact_jacobians(robot, q), torque_limit_nm, min_normal_n)
+    return holding_margin(pts, inward, mesh_com(mesh), mass_kg, mu, contact_jacobians(robot, q), torque_limit_nm,
+                          min_normal_n)
 
 
 def plan_squeeze_offset(robot: RobotJoints, q_grasp: np.ndarray, mesh, squeeze_m: float, torque_nm: float,
@@ -422,11 +425,12 @@ def plan_squeeze_offset(robot: RobotJoints, q_grasp: np.ndarray, mesh, squeeze_m
     forces = np.zeros((len(jac), 3))
     for i, key in enumerate((s, f) for s in SIDES for f in FINGERS):
         J = jac[i]
-        dq = J.T @ np.linalg.solve(J @ J.T + damping_m**2 * np.eye(3), squeeze_m * inward[i] + raise_m * np.array([0.0, 0.0, 1.0]))
+        damped = J @ J.T + damping_m**2 * np.eye(3)
+        dq = J.T @ np.linalg.solve(damped, squeeze_m * inward[i] + raise_m * np.array([0.0, 0.0, 1.0]))
         idx = robot.finger[key]
         offset[idx] = dq
         limit[idx] = torque_nm
         big = float(np.abs(dq).max())
         if big > 0:  # f with J^T f = the torques (damped as the offset)
-            forces[i] = np.linalg.solve(J @ J.T + damping_m**2 * np.eye(3), J @ (torque_nm * dq / big))
+            forces[i] = np.linalg.solve(damped, J @ (torque_nm * dq / big))
     return GripPlan(forces, "offset", 1.0, offset, limit, 1.0)
