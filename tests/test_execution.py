@@ -450,11 +450,11 @@ def test_rank_holdable_plans_the_solutions_that_passed_by_margin(planned):
         assert query.result.approach_axis == "ax2" and query.result.trace == "tr2"
         # one that passes the screen is kept while fewer than k have passed
         query2 = _query(obj, pipe, stages, session)
-        query2.where = ("ax", "tr")
         query2.plan_candidate = lambda c, screen=True: pytest.fail("planned before k solutions passed")
         query2.ik.run = lambda cand, s: IKOutcome(q=q, max_error_m=0.001, iterations=1)
-        assert not query2.try_candidate(res.grasp) and len(query2.ranked) == 1 and not query2.enough
-        assert not query2.try_candidate(res.grasp) and query2.enough
+        assert not query2.try_candidate(res.grasp, "ax", "tr") and len(query2.ranked) == 1 and not query2.enough
+        assert query2.ranked[0][3:] == ("ax", "tr")
+        assert not query2.try_candidate(res.grasp, "ax", "tr") and query2.enough
         assert query2.ranked[0][0] == -session.holding_margin(q, 0.4, query2.hold.limit_nm, query2.hold.req.min_normal_n).margin
 
 

@@ -99,7 +99,6 @@ class _Query:
         self.fallbacks: list = []  # (-margin, order, candidate) of each refused solution
         self.ranked: list = []  # (-margin, order, candidate, axis, trace) of solutions that passed, to rank
         self.enough = False  # search.rank_holdable solutions passed: the search ends, they are planned
-        self.where = None  # (axis, trace) of the candidate being tried
         self.exclusion: TripletExclusion | None = None
         self.sc = SearchCounts()
         self.frames: list = []  # of the execution, with record
@@ -188,8 +187,7 @@ class _Query:
                         self.report(grasp, axis, trace)
                     if not robot:
                         break
-                    self.where = (axis, trace)
-                    ok = self.try_candidate(grasp)
+                    ok = self.try_candidate(grasp, axis, trace)
                     n_candidates += 1
                     if ok or self.stop:  # report the grasp that was executed, held or not
                         self.report(grasp, axis, trace)
@@ -229,8 +227,9 @@ class _Query:
             res.failed_stage = "execution"  # IK solutions were found; none would hold, none was executed
 
     # ------------------------------------------------------------------ Algorithm 3
-    def try_candidate(self, grasp) -> bool:
-        """IK, the holding screen, planning (and execution) of one force-closure pair."""
+    def try_candidate(self, grasp, axis=None, trace=None) -> bool:
+        """IK, the holding screen, planning (and execution) of one force-closure pair (found
+        along ``axis``, its search ``trace``: what a ranked solution is reported with)."""
         from .stages.outcome import Candidate
 
         res, timings = self.result, self.result.timings
@@ -259,7 +258,7 @@ class _Query:
         rank = self.search_cfg.rank_holdable
         if self.hold is not None and rank > 1:
             h = self.hold.margin(cand.ik.q, self.session)
-            self.ranked.append((-h.margin, len(self.ranked), cand, *self.where))
+            self.ranked.append((-h.margin, len(self.ranked), cand, axis, trace))
             self.enough = len(self.ranked) >= rank
             return False
         return self.plan_candidate(cand)
