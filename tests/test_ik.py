@@ -99,6 +99,35 @@ def test_unreachable_target_yields_nothing(setup):
         assert pb.best_err > 1.0  # the best attempt is reported, far from the target
 
 
+def test_analytic_gives_up_on_contacts_its_first_starts_end_far_from(setup):
+    """give_up_after: once that many starts ended more than give_up_error_m off, the side is
+    left (a triangle three times the size of a reachable one: 3 descents, not 11); with 0 every
+    start runs; the reachable targets are solved either way."""
+    kin, home, stages, targets = setup
+    tg = targets[0]
+    c = tg.points.mean(axis=0)
+    wide = tg.__class__(tg.side, c + 3.0 * (tg.points - c), tg.normals)
+    descents = {}
+    for after in (3, 0):
+        solver = IK.build({"name": "analytic", "give_up_after": after})
+        real, count = solver.descend, []
+
+        def counted(pb, x0, deadline, real=real, count=count):
+            count.append(1)
+            return real(pb, x0, deadline)
+
+        solver.descend = counted
+        pb = SideProblem(kin, wide, home.copy(), solver.config.orientation_weight_m)
+        assert next(iter(solver.solve(pb, home[pb.dofs], np.random.default_rng(0), world=stages)), None) is None
+        assert pb.best_err > solver.config.give_up_error_m
+        descents[after] = len(count)
+        for t in targets:
+            pb = SideProblem(kin, t, home.copy(), solver.config.orientation_weight_m)
+            x = next(iter(solver.solve(pb, home[pb.dofs], np.random.default_rng(0), world=stages)), None)
+            assert x is not None and pb.ok(x, solver.config)
+    assert descents[3] == 3 and descents[0] == solver.max_starts(), descents
+
+
 def test_kabsch_recovers_a_rigid_motion():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(6, 3))

@@ -44,6 +44,11 @@ class IKConfig(StrategyConfig):
         True, description="keep the hand and wrist out of the object and the table while solving (spheres on a distance grid)"
     )
     clearance_m: float = Field(0.004, ge=0, le=0.05, description="gap those spheres keep (the PyBullet check keeps 3 mm)")
+    give_up_after: int = Field(
+        0, ge=0, description="after this many starts without a solution, stop when no start came within give_up_error_m "
+        "(0: never; every start up to max_restarts is tried)"
+    )
+    give_up_error_m: float = Field(0.01, gt=0, description="worst fingertip error of a start that is worth going on for")
 
 
 @dataclass
@@ -177,11 +182,14 @@ class _Solver(Strategy):
     def solve(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
         """Candidates meeting the tolerance by the solver's kinematics, one per successful start.
         ``world`` (the robot stages) is there for solvers that need the simulator."""
-        deadline = time.perf_counter() + self.config.time_budget_s
+        cfg = self.config
+        deadline = time.perf_counter() + cfg.time_budget_s
         n_starts = self.max_starts()
         for k, x0 in enumerate(self.starts(pb, x_home, rng, world)):
             if k >= n_starts or time.perf_counter() > deadline:
                 return
+            if cfg.give_up_after and k >= cfg.give_up_after and pb.best_err > cfg.give_up_error_m:
+                return  # the starts so far all ended far off: the contacts are out of reach
             x = self.descend(pb, x0, deadline)
             if x is None:
                 continue
@@ -397,6 +405,9 @@ class AnalyticPalmLM(_Solver):
         )
         max_restarts: int = Field(10, ge=1, description="starts per side")
         time_budget_s: float = Field(1.0, gt=0, description="per side and query")
+        # Most solutions come from the first starts (the best-fitting palm goals); a side whose
+        # first three starts all end more than 1 cm off rarely has one further down the list
+        give_up_after: int = Field(3, ge=0, description=IKConfig.model_fields["give_up_after"].description)
 
     def starts(self, pb: SideProblem, x_home: np.ndarray, rng: np.random.Generator, world=None) -> Iterator[np.ndarray]:
         import ur_analytic_ik
