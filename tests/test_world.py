@@ -350,6 +350,27 @@ def test_self_collision_prefilter_keeps_every_offending_pair(world, margin):
     assert 30 < n_hit < 270, n_hit
 
 
+def test_set_q_writes_the_joints_that_change_and_ends_where_a_full_write_does(world):
+    """set_q writes only the joints that differ from the last write (a transit moves 12 of
+    44): after a sequence of partial changes PyBullet holds every joint of q, and the link
+    poses equal those of a full write."""
+    m = world.model
+    rng = np.random.default_rng(3)
+    q = np.asarray(m.home, dtype=float).copy()
+    links = list(range(p.getNumJoints(world.robot, physicsClientId=world.client)))
+    for k in range(6):
+        some = rng.choice(m.n, size=int(rng.integers(1, m.n)), replace=False)
+        q[some] = np.clip(q[some] + rng.normal(0, 0.2, len(some)), m.lower[some], m.upper[some])
+        world.set_q(q)
+        held = [s[0] for s in p.getJointStates(world.robot, world._q_index, physicsClientId=world.client)]
+        assert np.array_equal(held, q)
+        partial = [s[4] + s[5] for s in p.getLinkStates(world.robot, links, physicsClientId=world.client)]
+        world.forget_q()
+        world.set_q(q)
+        full = [s[4] + s[5] for s in p.getLinkStates(world.robot, links, physicsClientId=world.client)]
+        assert np.allclose(partial, full, atol=1e-12, rtol=0)
+
+
 def test_set_q_writes_unless_pybullet_holds_q_already(world):
     """set_q skips the write (30 us) when PyBullet holds q already; after forget_q, which the
     execution calls at every physics step, it writes again whatever q is."""

@@ -329,13 +329,18 @@ class World:
 
     # ------------------------------------------------------------------------------ state
     def _set_q_raw(self, q) -> None:
-        """Write ``q`` into PyBullet, unless it holds ``q`` already (the IK check asks for the
-        contact points, then the collisions, of one q; a write costs the same whatever it changes).
-        After :meth:`forget_q` (physics steps move the joints) it always writes."""
+        """Write ``q`` into PyBullet: the joints it changes, none when PyBullet holds ``q`` already
+        (the IK check asks for the contact points, then the collisions, of one q).  After
+        :meth:`forget_q` (physics steps move the joints) it writes every joint."""
         q = np.array(q, dtype=float)
-        if self._written is not None and np.array_equal(q, self._written):
-            return  # (and the cached link states stay right)
-        p.resetJointStatesMultiDof(self.robot, self._q_index, [[x] for x in q.tolist()], **self._k)
+        if self._written is None:
+            p.resetJointStatesMultiDof(self.robot, self._q_index, [[x] for x in q.tolist()], **self._k)
+        else:
+            ch = np.flatnonzero(q != self._written)
+            if not len(ch):
+                return  # (and the cached link states stay right)
+            p.resetJointStatesMultiDof(self.robot, [self._q_index[i] for i in ch.tolist()],
+                                       [[x] for x in q[ch].tolist()], **self._k)
         self._written = q
         self._states = self._centres = None
 
