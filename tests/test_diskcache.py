@@ -45,6 +45,8 @@ def test_hand_database_comes_back_from_disk_equal(cache):
     assert again is not built
     for f in ("fingers", "points", "pads"):
         assert np.array_equal(getattr(again, f), getattr(built, f))
+    # the tree is built on the features stored with the entry: the same as computed anew
+    assert np.array_equal(again.tree.data, handdb.triangle_features(built.points, built.pads))
     d0, i0 = built.nearest(built.points[5], built.pads[5], 4)
     d1, i1 = again.nearest(built.points[5], built.pads[5], 4)
     assert np.array_equal(i0, i1) and i0[0] == 5

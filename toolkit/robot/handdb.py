@@ -74,19 +74,22 @@ class HandDatabase:
 @lru_cache(maxsize=4)
 def hand_database(urdf: str, side: str, seed: int = 0) -> HandDatabase:
     """The database of ``side``: once per process, from the disk cache (:mod:`toolkit.diskcache`,
-    keyed by the URDF's content and the sampling's parameters) when it holds it."""
+    keyed by the URDF's content, this module's source and the sampling's parameters) when it
+    holds it.  The entry keeps the features too: computing them is most of a cold start's
+    cost of the database."""
     from scipy.spatial import cKDTree
 
     from ..diskcache import file_hash, key, read, write
     from .urdf import resolved_urdf
 
-    name = key("handdb", file_hash(resolved_urdf(urdf)), side, seed, PER_FINGER, COMBINATIONS, D_MIN_M, D_MIN_INDEX_MIDDLE_M, FINGERS)
+    name = key("handdb", file_hash(resolved_urdf(urdf)), file_hash(__file__), side, seed, PER_FINGER, COMBINATIONS,
+               D_MIN_M, D_MIN_INDEX_MIDDLE_M, FINGERS)
     hit = read("handdb", name)
-    if hit is None:
+    if hit is None or "features" not in hit:
         hit = _sample_database(urdf, side, seed)
+        hit["features"] = triangle_features(hit["points"], hit["pads"])
         write("handdb", name, **hit)
-    P, Z = hit["points"], hit["pads"]
-    return HandDatabase(side, hit["fingers"], P, Z, cKDTree(triangle_features(P, Z)))
+    return HandDatabase(side, hit["fingers"], hit["points"], hit["pads"], cKDTree(hit["features"]))
 
 
 def _sample_database(urdf: str, side: str, seed: int) -> dict[str, np.ndarray]:
