@@ -65,3 +65,29 @@ def test_mirror_completion_looking_straight_down_changes_nothing():
 def test_check_points_rejects(pts, needle):
     with pytest.raises(CloudError, match=needle):
         check_points(pts, "x.npy")
+
+
+def test_mesh_samples_can_take_their_face_normals_without_open3d(tmp_path):
+    """cloud normals 'face': every sample of a box carries its face's normal exactly (one of the
+    six axis directions), and open3d is not imported; the default 'fit' is the plane fit."""
+    import subprocess
+    import sys
+
+    import trimesh
+
+    path = tmp_path / "box.obj"
+    trimesh.creation.box((0.4, 0.3, 0.25)).export(path)
+    code = (
+        "import sys, numpy as np\n"
+        "from toolkit.objects import CloudConfig, load_object, make_cloud\n"
+        f"obj = load_object({str(path)!r})\n"
+        "pts, n, _ = make_cloud(obj, CloudConfig(points=3000, normals='face'), np.random.default_rng(0))\n"
+        "axes = np.vstack([np.eye(3), -np.eye(3)])\n"
+        "assert np.allclose(np.abs(n @ axes.T).max(axis=1), 1.0, atol=1e-12), 'a normal off its face'\n"
+        "assert 'open3d' not in sys.modules, 'open3d was imported'\n"
+        "pts, n, _ = make_cloud(obj, CloudConfig(points=3000), np.random.default_rng(0))\n"
+        "off = np.abs(n @ axes.T).max(axis=1) < 0.99\n"
+        "assert 'open3d' in sys.modules and off.any(), 'the fit blends the faces near the edges'\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]

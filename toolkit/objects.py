@@ -54,6 +54,11 @@ class CloudConfig(StrategyConfig):
 
     name: Literal["surface", "scan"] = Field("surface", description="surface sampling of the mesh, or a synthetic depth scan")
     points: int = Field(20000, ge=100, le=5_000_000, description="surface samples for meshes")
+    normals: Literal["fit", "face"] = Field(
+        "fit", description="surface: a least-squares plane fit over each sample's normals_k nearest samples, oriented "
+        "by its mesh face (fit: the paper's estimate from a cloud; near an edge it blends the faces, as a fingertip "
+        "on the edge would), or the face's own normal (face: exact, and no open3d import)"
+    )
     normals_k: int = Field(12, ge=5, le=100, description="neighbours of the least-squares plane fit")
     min_extent_m: float = Field(0.2, ge=0.0, description="smaller objects do not need (or fit) two hands")
     bottom_clearance_m: float = Field(
@@ -218,14 +223,17 @@ def load_object(
 
 
 def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, timings: dict | None = None):
-    """Points and outward normals (least-squares plane fit) of the cloud to search.
+    """Points and outward normals of the cloud to search: a mesh's samples take their faces'
+    normals (``cfg.normals == "face"``), any other cloud a least-squares plane fit.
 
     Returns (points (n,3), normals (n,3), viewpoint or None)."""
     import time
 
-    from .cloud import open3d
+    face_normals = obj.mesh is not None and cfg.name == "surface" and cfg.normals == "face"
+    if not face_normals:
+        from .cloud import open3d
 
-    open3d()  # the import (slow, once per process) is not the normals' time
+        open3d()  # the import (slow, once per process) is not the normals' time
     t0 = time.perf_counter()
     viewpoint = None
     ref = None
@@ -254,7 +262,10 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
             f"least {cfg.min_extent_m} m (use --scale if the file is not in metres)"
         )
     t1 = time.perf_counter()
-    normals = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=viewpoint)
+    if face_normals:
+        normals = ref / np.linalg.norm(ref, axis=1, keepdims=True)
+    else:
+        normals = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=viewpoint)
     if viewpoint is not None and cfg.complete == "mirror":
         from .cloud import mirror_complete
 
