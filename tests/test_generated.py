@@ -80,3 +80,5 @@ def test_bench_e2e_times_a_cold_process_apart_from_its_query():
     assert row["set"] == "catalog" and row["queries"] == 1 and row["fc"] == 1
     # a fresh interpreter imports the toolkit and its libraries: that is start-up, not the query
     assert 100.0 < row["cold_startup_ms"] < 60_000.0
+    # the cold process also pays the first calls inside its stages (compiled kernels, caches)
+    assert 100.0 < row["cold_over_warm_ms"] < 60_000.0

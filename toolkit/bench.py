@@ -545,7 +545,9 @@ def bench_e2e(objects: str = "all", generated: int = 30, gen_seed: int = 0, seed
     Warm: one process, one session, each object's world built before its first query (the
     object's set-up is not a query's). ``total`` is the query's time up to planning (the
     execution, when run, is apart). Cold: for the first ``cold`` objects of each set, seed 0,
-    a fresh ``toolkit grasp`` process; ``startup_ms`` is its wall time less the query's own.
+    a fresh ``toolkit grasp`` process; ``cold_startup_ms`` is its wall time less the query's
+    own (as that process timed it), ``cold_over_warm_ms`` its wall time less the same query's
+    warm time: what a fresh process costs a user beyond a warm one, first calls included.
     ``per``: ``set`` (one row per set, and ``all``), ``object`` or ``query``.
 
     Row figures: the funnel (queries, force closure, IK solved, planned), median / p90 / max of
@@ -578,6 +580,8 @@ def bench_e2e(objects: str = "all", generated: int = 30, gen_seed: int = 0, seed
                 r = run_query(obj, pipe, seed=seed, stages=st, session=session)
                 queries.append(_e2e_row(set_name, name, r))
     startup: dict[str, list[float]] = {}  # set, object and "all" -> cold start-up times, ms
+    over: dict[str, list[float]] = {}  # the same -> cold wall time less the warm query's, ms
+    warm = {(q["object"], q["seed"]): q["total_ms"] for q in queries}
     for set_name in ("catalog", "generated"):
         for _, name in [s for s in sets if s[0] == set_name][:cold]:
             t0 = time.perf_counter()
@@ -586,9 +590,12 @@ def bench_e2e(objects: str = "all", generated: int = 30, gen_seed: int = 0, seed
             wall = (time.perf_counter() - t0) * 1e3
             if p.returncode not in (0, 1):
                 raise RuntimeError(f"cold query of {name} exited {p.returncode}: {p.stderr.strip()[-500:]}")
-            ms = wall - json.loads(p.stdout)["timings_ms"]["total"]
+            t = json.loads(p.stdout)["timings_ms"]
+            ms = wall - t["total"]
+            extra = wall - t["execution"] - warm[(name, 0)]
             for label in (set_name, name, "all"):
                 startup.setdefault(label, []).append(ms)
+                over.setdefault(label, []).append(extra)
     if per == "query":
         return queries
     groups: dict[str, list[dict]] = {}
@@ -596,7 +603,7 @@ def bench_e2e(objects: str = "all", generated: int = 30, gen_seed: int = 0, seed
         groups.setdefault(q["set"] if per == "set" else q["object"], []).append(q)
     if per == "set" and len(groups) > 1:
         groups["all"] = queries
-    return [_e2e_summary(label, qs, startup.get(label, [])) for label, qs in groups.items()]
+    return [_e2e_summary(label, qs, startup.get(label, []), over.get(label, [])) for label, qs in groups.items()]
 
 
 def _e2e_row(set_name: str, name: str, r) -> dict:
@@ -610,7 +617,7 @@ def _e2e_row(set_name: str, name: str, r) -> dict:
     return row
 
 
-def _e2e_summary(label: str, qs: list[dict], startup_ms: list[float]) -> dict:
+def _e2e_summary(label: str, qs: list[dict], startup_ms: list[float], over_ms: list[float]) -> dict:
     def stats(key: str) -> tuple[float, float, float]:
         v = np.array([q[key] for q in qs], float)
         if not len(v):
@@ -630,4 +637,5 @@ def _e2e_summary(label: str, qs: list[dict], startup_ms: list[float]) -> dict:
     out["ik_calls_med"] = float(np.median([q["ik_calls"] for q in qs])) if qs else float("nan")
     out["ms_per_ik_call_med"] = float(np.median([q["ik_ms"] / q["ik_calls"] for q in calls])) if calls else float("nan")
     out["cold_startup_ms"] = float(np.median(startup_ms)) if startup_ms else float("nan")
+    out["cold_over_warm_ms"] = float(np.median(over_ms)) if over_ms else float("nan")
     return out

@@ -355,7 +355,8 @@ def bench_e2e(
         except ToolkitError as e:
             _fail(str(e))
     _emit(rows, as_json, f"end to end up to {stages}, per {per} ({seeds} seeds per object; generated set seed {gen_seed}; "
-          "total: up to planning, ms; cold_startup: a fresh process's wall time less its query's)")
+          "total: up to planning, ms; cold_startup: a fresh process's wall time less its query's; cold_over_warm: "
+          "less the same query's warm time)")
 
 
 @bench_app.command("ik")
