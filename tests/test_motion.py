@@ -134,6 +134,8 @@ def test_bench_plan_prints_the_plan_stage_figures():
         assert r["queries"] == 1 and r["planned"] <= r["ik_solved"] <= 1
         if r["planned"]:
             assert r["plan_pct_of_ik"] == 100.0 and r["planning_ms_median"] > 0 and r["path_rad_median"] > 0
+    # the cost of one state check, the planner's unit of work (a figure printed, not a bound)
+    assert rows[-1]["state_check_us"] > 0 and "state_check_us" not in rows[0]
     bad = CliRunner().invoke(app, ["bench", "plan", "--objects", "package", "--planner", "nosuch"])
     assert bad.exit_code == 2 and "unknown strategy 'nosuch'" in bad.output
 

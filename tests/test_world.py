@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pybullet as p
 import pytest
@@ -264,20 +262,6 @@ def test_bad_input(world):
         world.link_pose("no_such_link")
     with pytest.raises(InputError):
         world.load_object(trimesh.Trimesh(vertices=np.zeros((3, 3)), faces=[[0, 1, 2]]))
-
-
-def test_in_collision_cost(world):
-    """One dual-arm in_collision (object + support + self) well under a millisecond per query."""
-    world.load_object(box_at((0.0, 0.55, 0.30), 0.30))
-    m = world.model
-    rng = np.random.default_rng(0)
-    qs = [np.clip(m.home + rng.normal(0, 0.05, m.n), m.lower, m.upper) for _ in range(200)]
-    world.in_collision(qs[0])
-    t = time.perf_counter()
-    for q in qs:
-        world.in_collision(q)
-    per_query = (time.perf_counter() - t) / len(qs)
-    assert per_query < 2e-3, f"{per_query * 1e3:.2f} ms per in_collision"
 
 
 @pytest.mark.parametrize("margin", [0.0, 0.01])

@@ -288,8 +288,10 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
     runs it: per object, the queries whose IK was solved, those planned, the plan stage's time
     (pre-grasp, transit, re-check; median and 90th percentile), the path length and, with
     ``execute``, the lifts and the execution's real-time factor (least and median); a last
-    row ``all`` over every query.  ``planner``: a planner strategy name instead of the
-    default.  ``per_query``: one row per query instead (:func:`_query_row`)."""
+    row ``all`` over every query, with ``state_check_us``: one dual-arm ``in_collision`` (object,
+    support, self) near home with a 0.3 m box in the workspace, median of 5 rounds of 200.
+    ``planner``: a planner strategy name instead of the default.  ``per_query``: one row per
+    query instead (:func:`_query_row`)."""
     from .catalog import catalog_names
     from .objects import load_object
     from .pipeline import resolve_pipeline
@@ -343,7 +345,33 @@ def bench_plan(objects: str = "all", seeds: int = 2, planner: str | None = None,
         return [_query_row(name, r, execute) for name, res in runs.items() for r in res]
     rows = [row(name, res) for name, res in runs.items()]
     rows.append(row("all", [r for res in runs.values() for r in res]))
+    rows[-1]["state_check_us"] = _state_check_us()
     return rows
+
+
+def _state_check_us(rounds: int = 5, n: int = 200) -> float:
+    """Median over ``rounds`` of the mean time of ``n`` in_collision calls (us) at random
+    configurations 0.05 rad around home, a 0.3 m box at the workspace's object position."""
+    import trimesh
+
+    from .robot.description import default_description
+    from .robot.world import World
+
+    rng = np.random.default_rng(0)
+    with World() as w:
+        t = np.eye(4)
+        t[:3, 3] = default_description().object_position
+        w.load_object(trimesh.creation.box((0.3, 0.3, 0.3), transform=t))
+        m = w.model
+        qs = [np.clip(m.home + rng.normal(0, 0.05, m.n), m.lower, m.upper) for _ in range(n)]
+        w.in_collision(qs[0])
+        per = []
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for q in qs:
+                w.in_collision(q)
+            per.append((time.perf_counter() - t0) / n * 1e6)
+    return float(np.median(per))
 
 
 def _query_row(name: str, r, execute: bool) -> dict:
