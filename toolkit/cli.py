@@ -422,9 +422,10 @@ def _emit(rows: list[dict], as_json: bool, title: str) -> None:
     if not rows:
         typer.echo("(no rows)")
         return
-    t = Table(*rows[0].keys(), title=title, title_justify="left")
+    cols = list(dict.fromkeys(k for r in rows for k in r))  # a column only some rows have is blank in the others
+    t = Table(*cols, title=title, title_justify="left")
     for r in rows:
-        t.add_row(*(f"{v:.4g}" if isinstance(v, float) else str(v) for v in r.values()))
+        t.add_row(*("" if k not in r else f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in cols))
     Console(width=220).print(t)
 
 
