@@ -369,3 +369,32 @@ def test_set_q_writes_unless_pybullet_holds_q_already(world):
     world.set_q(q)
     assert p.getJointState(world.robot, j, physicsClientId=world.client)[0] == pytest.approx(q[0])
     assert not world.in_collision(world.model.home)
+
+
+def test_bounding_capsules_hold_their_points_and_segment_distances_are_exact():
+    """The capsule prefilter of self_collisions is sound when each link's capsule holds the
+    link (every point within the radius of the segment) and the segment distance is exact:
+    against a dense sampling of both segments, never above it, and within its spacing."""
+    from toolkit.kernels import _segment_distance
+    from toolkit.robot.world import _bounding_capsule
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        pts = rng.normal(size=(200, 3)) * rng.uniform(0.01, 0.3, 3)
+        ends, r = _bounding_capsule(pts)
+        a, b = ends
+        t = np.clip((pts - a) @ (b - a) / max((b - a) @ (b - a), 1e-300), 0.0, 1.0)
+        assert np.linalg.norm(pts - (a + t[:, None] * (b - a)), axis=1).max() <= r + 1e-12
+    s = np.linspace(0.0, 1.0, 801)
+    for k in range(200):
+        p1, q1, p2, q2 = rng.normal(size=(4, 3))
+        if k % 4 == 0:
+            q2 = p2 + 0.3 * (q1 - p1)  # parallel segments
+        if k % 7 == 0:
+            q1 = p1.copy()  # a point
+        A = p1 + s[:, None] * (q1 - p1)
+        B = p2 + s[:, None] * (q2 - p2)
+        sampled = np.sqrt(((A[:, None, :] - B[None, :, :]) ** 2).sum(axis=2)).min()
+        d = _segment_distance(p1, q1, p2, q2)
+        step = (np.linalg.norm(q1 - p1) + np.linalg.norm(q2 - p2)) / 800
+        assert d <= sampled + 1e-12 and d >= sampled - step, (k, d, sampled)

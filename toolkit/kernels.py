@@ -171,4 +171,70 @@ def deepest_violation(R, t, spheres, values, params):
     return out
 
 
-__all__ = ["clearance_rows", "deepest_violation", "sdf_query"]
+@njit(cache=True, nogil=True)
+def _posed(states, local, n, e, out):
+    """Point ``local[n, e]`` (COM frame of link n) in the world, into ``out`` (3,): the link's
+    COM position ``states[n, :3]`` and quaternion ``states[n, 3:7]`` (x, y, z, w)."""
+    vx, vy, vz = local[n, e, 0], local[n, e, 1], local[n, e, 2]
+    qx, qy, qz, qw = states[n, 3], states[n, 4], states[n, 5], states[n, 6]
+    tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
+    out[0] = states[n, 0] + vx + qw * tx + (qy * tz - qz * ty)
+    out[1] = states[n, 1] + vy + qw * ty + (qz * tx - qx * tz)
+    out[2] = states[n, 2] + vz + qw * tz + (qx * ty - qy * tx)
+
+
+@njit(cache=True, nogil=True)
+def _segment_distance(p1, q1, p2, q2):
+    """Distance between the segments p1-q1 and p2-q2 (Ericson, Real-Time Collision Detection,
+    5.1.9: the closest points' parameters, clamped to the segments)."""
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = d1 @ d1
+    e = d2 @ d2
+    f = d2 @ r
+    eps = 1e-12
+    if a <= eps and e <= eps:
+        s = t = 0.0
+    elif a <= eps:
+        s = 0.0
+        t = min(max(f / e, 0.0), 1.0)
+    else:
+        c = d1 @ r
+        if e <= eps:
+            t = 0.0
+            s = min(max(-c / a, 0.0), 1.0)
+        else:
+            b = d1 @ d2
+            den = a * e - b * b
+            s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > eps else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t = 0.0
+                s = min(max(-c / a, 0.0), 1.0)
+            elif t > 1.0:
+                t = 1.0
+                s = min(max((b - c) / a, 0.0), 1.0)
+    d = (p1 + d1 * s) - (p2 + d2 * t)
+    return np.sqrt(d @ d)
+
+
+@njit(cache=True, nogil=True)
+def capsules_near(states, ends, radii, pa, pb, limit):
+    """(k,) bool: for each pair k of links ``pa[k]``, ``pb[k]``, whether their capsules (the
+    segment ``ends[n]`` (2, 3), COM frame, swept by ``radii[n]``) are closer than ``limit[k]``,
+    the links posed by ``states`` (m, 7) as :func:`_posed` reads them."""
+    k = pa.shape[0]
+    out = np.empty(k, dtype=np.bool_)
+    a0, a1, b0, b1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for n in range(k):
+        i, j = pa[n], pb[n]
+        _posed(states, ends, i, 0, a0)
+        _posed(states, ends, i, 1, a1)
+        _posed(states, ends, j, 0, b0)
+        _posed(states, ends, j, 1, b1)
+        out[n] = _segment_distance(a0, a1, b0, b1) - radii[i] - radii[j] < limit[n]
+    return out
+
+
+__all__ = ["capsules_near", "clearance_rows", "deepest_violation", "sdf_query"]

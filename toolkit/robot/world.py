@@ -10,8 +10,9 @@ PyBullet's own self-collision flag:
 
 - self-collision pairs exclude links that are rigidly connected (fixed joints) or adjacent (one
   movable joint apart), and pairs that already touch at the zero configuration (by construction);
-  a bounding-sphere test in numpy then leaves only the pairs that can be within the margin for
-  the exact query.  Pairs inside one hand (adapter included), and links two movable joints apart, are checked without
+  a bounding-sphere test in numpy, then a bounding-capsule test (compiled,
+  :func:`toolkit.kernels.capsules_near`: an arm's long links are near everything by their
+  spheres), leave only the pairs that can be within the margin for the exact query.  Pairs inside one hand (adapter included), and links two movable joints apart, are checked without
   the margin (they work 1-2 cm apart by design); every other pair with it;
 - the object is a static concave triangle mesh (exact surface).  A link entirely inside a closed
   mesh touches no triangle, so each link's interior probe point is also looked up in an
@@ -97,6 +98,18 @@ def _circumscribed_sphere_points(r: float) -> np.ndarray:
     rr = r / np.cos(np.pi / (2 * n)) / np.cos(np.pi / 32)
     pts = [np.c_[_circumscribed_ring(rr * np.cos(b)), np.full(32, rr * np.sin(b))] for b in lat]
     return np.vstack(pts)
+
+
+def _bounding_capsule(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """(ends (2, 3), radius): a segment along the points' principal axis, spanning their
+    projections, and the largest distance of a point from it; the capsule contains the points
+    and so their convex hull."""
+    c = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
+    u = vt[0]
+    t = (points - c) @ u
+    ends = np.stack([c + t.min() * u, c + t.max() * u])
+    return ends, float(np.linalg.norm(points - (c + t[:, None] * u), axis=1).max())
 
 
 class World:
@@ -239,7 +252,7 @@ class World:
         import trimesh
 
         k = self._k
-        links, centres, radii, probes = [], [], [], []
+        links, centres, radii, probes, caps, cap_r = [], [], [], [], [], []
         for i in range(p.getNumJoints(self.robot, **k)):
             shapes = p.getCollisionShapeData(self.robot, i, **k)
             if not shapes:
@@ -271,11 +284,16 @@ class World:
             links.append(i)
             centres.append(c)
             radii.append(np.linalg.norm(allp - c, axis=1).max())
+            ends, r = _bounding_capsule(allp)
+            caps.append(ends)
+            cap_r.append(r)
             probes.append(probe_pts[0])
         self._col_links = np.array(links)
         self._col_link_list = [int(i) for i in links]
         self._col_centre = np.array(centres)
         self._col_radius = np.array(radii)
+        self._cap_ends = np.array(caps)  # (m, 2, 3) COM frame
+        self._cap_radius = np.array(cap_r)
         self._col_probe = np.array(probes)
         self._col_names = [self._link_name[i] for i in links]
         self._col_pos = {i: n for n, i in enumerate(links)}
@@ -559,6 +577,11 @@ class World:
         else:
             pairs = np.asarray(pairs, dtype=int)
             todo = pairs[(sq[:, None] + sq - 2.0 * g).take(self._pair_flat[pairs]) < lim[pairs]]
+        if len(todo):
+            from ..kernels import capsules_near
+
+            todo = todo[capsules_near(self._states, self._cap_ends, self._cap_radius, self._pair_pa[todo],
+                                      self._pair_pb[todo], thr[todo] + SPHERE_SLACK_M)]
         out: list[Collision] = []
         body, k = self.robot, self._k
         for i in todo.tolist():
