@@ -343,3 +343,28 @@ def test_a_failed_plan_tries_other_ik_solutions_of_the_same_contacts():
         fresh.plan = None
         assert fresh.try_candidate(res.grasp)
         assert "ik" not in fresh.result.notes and fresh.result.ik["success"]
+
+
+def test_a_fresh_process_gives_the_warm_sessions_answer():
+    """A fresh ``toolkit grasp`` loads the IK's tables and compiled kernels (about 2 s) before
+    the stages run (IKStage.warm_up), not inside the first IK call's time budget: its answer
+    is the one a warm session gives (the angry bird's seed-0 grasp differed before), and the
+    warm-up is made once per session and solver."""
+    import json
+    import subprocess
+    import sys
+
+    from toolkit.objects import load_object
+    from toolkit.query import run_query
+    from toolkit.stages import Session
+
+    p = subprocess.run([sys.executable, "-m", "toolkit", "grasp", "angrybird", "--stages", "ik", "--json"],
+                       capture_output=True, text=True)
+    assert p.returncode in (0, 1), p.stderr[-2000:]
+    cold = json.loads(p.stdout)
+    with Session() as session:
+        run_query("rugbyball", seed=1, stages="ik", session=session)
+        assert session.warmed == {"AnalyticPalmLM"}
+        warm = run_query(load_object("angrybird"), seed=0, stages="ik", session=session).to_json()
+    assert cold["ik"]["success"] and warm["ik"]["success"]
+    assert np.array_equal(np.array(cold["ik"]["q"]), np.array(warm["ik"]["q"]))

@@ -109,6 +109,7 @@ class _Query:
 
                 session, self.own_session = Session(visuals=record), True
             self.session = session.begin(obj, seed, record=record)
+            self.ik.warm_up(self.session)
 
     def _robot_stages(self, pipeline: Pipeline, stages: tuple[str, ...]) -> None:
         from .stages.execute import ExecuteStage

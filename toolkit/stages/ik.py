@@ -54,6 +54,24 @@ class IKStage:
         targets = {s: SideTargets(s, grasp.points[3 * i : 3 * i + 3], grasp.normals[3 * i : 3 * i + 3]) for i, s in enumerate(SIDES)}
         return self.verify(session, q_kin, targets, sides=sides)
 
+    def warm_up(self, session: Session) -> None:
+        """Solve each hand onto its own fingertips at home, once per session and solver, before
+        the query's stages run: a fresh process loads the solver's tables and compiled kernels
+        (the hand databases, numba's cached code; about 2 s) here and not inside the first IK
+        call's time budget, so that a cold query gives the same answer as a warm one."""
+        name = type(self.solver).__name__
+        if name in session.warmed:
+            return
+        kin = session.kin
+        kin.update(session.home_kin)
+        for side in SIDES:
+            poses = [kin.frame_pose(kin.frames[(side, f)]) for f in FINGERS]
+            points = np.array([p for p, _ in poses])
+            normals = -np.array([R[:, 2] for _, R in poses])  # the pads press against these
+            self.solve_side(session, side, points, normals, np.random.default_rng(0))
+        session.world.set_q(session.model.home)
+        session.warmed.add(name)
+
     # ------------------------------------------------------------------ one hand
     def _problem(self, session: Session, side: str, points: np.ndarray, normals: np.ndarray):
         cfg = self.solver.config

@@ -58,6 +58,7 @@ class Session:
             d = self.kin.ring_dofs[s]
             self.home_kin[d] = np.clip(RING_TUCKED, self.kin.lower[d], self.kin.upper[d])
         self.query: QueryState | None = None
+        self.warmed: set[str] = set()  # the IK solvers whose first call has been made (IKStage.warm_up)
 
     # ------------------------------------------------------------------ lifecycle
     def begin(self, obj, seed: int = 0, record: bool = False) -> "Session":
