@@ -511,6 +511,7 @@ def test_learned_facets_skip_hulls_without_changing_the_grasps(monkeypatch):
             return real(W, k)
 
         monkeypatch.setattr(search, "LEARN_PER_HULL", learn)
+        monkeypatch.setattr(search, "LEARN_FROM_GATES", bound)
         monkeypatch.setattr(search, "BOUND_CONES", bound)
         monkeypatch.setattr(search, "WEAK_SEEDS", 2 if bound else 0)
         monkeypatch.setattr(search, "PRE_SEEDS", 1 if bound else 0)
@@ -619,3 +620,27 @@ def test_bench_metric_reports_the_gate_warm_and_after_hulls_and_agrees_with_plai
         assert r["max_abs_diff"] < 1e-6
         assert 0 < r["gate_us_median"] and 0 < r["gate_after_hull_us_median"]
         assert r["q1_ms_median"] > 0 and r["plain_qhull_ms_median"] > 0
+
+
+def test_a_failed_gate_names_a_direction_no_wrench_reaches_along():
+    """force_closure_gate: when the NNLS shows the origin outside conv(W), the direction it
+    returns is a unit vector along which no wrench reaches above 0 (so the search may reject,
+    without a gate, any pair whose support along it is below the threshold); a grasp in force
+    closure passes with no direction."""
+    from toolkit.contacts.metric import force_closure_gate, strict_force_closure
+
+    rng = np.random.default_rng(11)
+    n_out = 0
+    for k in range(300):
+        W = rng.normal(size=(int(rng.integers(7, 49)), 6))
+        if k % 3:  # most of them pushed off the origin: not in force closure
+            W = W + rng.uniform(0.2, 3.0) * rng.normal(size=6)
+        closed, d = force_closure_gate(W)
+        assert closed == strict_force_closure(W)
+        if not closed and d is not None:
+            n_out += 1
+            assert abs(np.linalg.norm(d) - 1.0) < 1e-12
+            assert (W @ d).max() <= 1e-9, (k, (W @ d).max())
+        if closed:
+            assert d is None
+    assert n_out > 150, n_out

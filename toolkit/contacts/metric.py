@@ -66,33 +66,48 @@ def strict_force_closure(W: np.ndarray) -> bool:
 
     Interior iff the rows span R^6 and some strictly positive weights combine them to
     zero: with lambda = 1 + x, x >= 0, solve min |W^T x + W^T 1| by NNLS."""
+    return force_closure_gate(W)[0]
+
+
+def force_closure_gate(W: np.ndarray) -> tuple[bool, np.ndarray | None]:
+    """(:func:`strict_force_closure` of W, a unit direction d along which no wrench of W
+    reaches above 0 when the NNLS shows the origin outside, else None).
+
+    The NNLS optimum's residual r = W^T lambda (the combination nearest the origin) meets
+    the optimality conditions W r >= 0, so every wrench has w . (-r) <= 0: Q1 of W, and of any
+    wrenches whose support along d = -r / |r| is below the threshold, is below it too."""
     if W.shape[0] < 7:
-        return False
+        return False, None
     A = np.ascontiguousarray(W.T)
     b = -A.sum(axis=1)
-    res = _nnls_residual(A, b, 50 * W.shape[0])
+    x, res = _nnls_solution(A, b, 50 * W.shape[0])
     if res > GATE_RESIDUAL_REL * max(1.0, float(np.linalg.norm(b))):
-        return False
+        if x is None:
+            return False, None
+        r = A @ x - b
+        n = float(np.linalg.norm(r))
+        return False, (-r / n if n > 0 else None)
     # rank 6 <=> sigma_min(W) > tol * max(1, sigma_max(W)); the eigenvalues of the 6x6 Gram
     # matrix are the squared singular values (cheaper than an SVD of W)
     ev = np.linalg.eigvalsh(A @ W)
-    return bool(ev[0] > (GATE_RANK_REL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2)
+    return bool(ev[0] > (GATE_RANK_REL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2), None
 
 
 try:  # scipy's compiled solver without the public wrapper's argument checks (a fixed cost per call)
     from scipy.optimize._nnls import _nnls as _nnls_core
 
-    def _nnls_residual(A: np.ndarray, b: np.ndarray, maxiter: int) -> float:
+    def _nnls_solution(A: np.ndarray, b: np.ndarray, maxiter: int) -> tuple[np.ndarray | None, float]:
         x, rnorm, info = _nnls_core(A, b, maxiter)
-        return float(rnorm) if info != 3 else float(np.inf)
+        return (x, float(rnorm)) if info != 3 else (None, float(np.inf))
 
 except ImportError:  # pragma: no cover - other scipy versions
 
-    def _nnls_residual(A: np.ndarray, b: np.ndarray, maxiter: int) -> float:
+    def _nnls_solution(A: np.ndarray, b: np.ndarray, maxiter: int) -> tuple[np.ndarray | None, float]:
         try:
-            return float(nnls(A, b, maxiter=maxiter)[1])
+            x, rnorm = nnls(A, b, maxiter=maxiter)
+            return x, float(rnorm)
         except RuntimeError:
-            return float(np.inf)
+            return None, float(np.inf)
 
 
 def hull_epsilon(W: np.ndarray) -> float:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .metric import hull_nearest_facets, primitive_wrenches, strict_force_closure, weak_directions
+from .metric import force_closure_gate, hull_nearest_facets, primitive_wrenches, weak_directions
 from .types import Cloud, Grasp, Triplets
 
 SCREEN_CHUNK = 4096  # pairs screened per vectorised block
@@ -24,6 +24,11 @@ SCREEN_CHUNK = 4096  # pairs screened per vectorised block
 LEARN_PER_HULL = 16
 #: ... and the screen keeps the latest this many
 LEARN_MAX = 128
+#: a pair the exact gate finds not in force closure lends the screen the direction its NNLS
+#: proves no wrench reaches along (:func:`force_closure_gate`); the latest this many are kept,
+#: apart from the hulls' normals (which they would otherwise push out)
+LEARN_FROM_GATES = True
+GATE_LEARN_MAX = 64
 #: pairs past the gate get the Q1 of circumscribed 4-edge cones (an upper bound) before the hull
 BOUND_CONES = True
 #: ... and when that bound passes, weak directions are looked for along this many of its
@@ -144,8 +149,10 @@ def candidate_grasps(
         origin, scale = screen.frame(P[:6], o, radius)
         U = screen.directions
         thr = screen.threshold
-        learned = np.zeros((LEARN_MAX, 6))  # facet normals of hulls below the threshold (ring buffer)
-        n_learned = 0
+        # facet normals of hulls below the threshold, then the gates' directions (two ring buffers)
+        learned = np.zeros((LEARN_MAX + GATE_LEARN_MAX, 6))
+        n_hull = n_gate = n_learned = 0
+        current_L: list = [None, -1]  # the learned normals in use, and n_learned when gathered
 
         # a 4-sided pyramid of half-width mu * sqrt(2) circumscribes the friction cone, so it holds
         # every linearised cone: the Q1 of its 24 wrenches (a hull far cheaper than of 48) bounds
@@ -162,16 +169,28 @@ def candidate_grasps(
             """(24, 6) circumscribed-cone wrenches of the six contacts ``idx``."""
             return primitive_wrenches(P[idx], N[idx], screen.mu * np.sqrt(2.0), 4, origin, scale)
 
-        def learn(normals: np.ndarray) -> None:
-            nonlocal n_learned
+        def learn(normals: np.ndarray, gate: bool = False) -> None:
+            nonlocal n_hull, n_gate, n_learned
             for u in normals:
-                learned[n_learned % LEARN_MAX] = u
+                if gate:
+                    learned[LEARN_MAX + n_gate % GATE_LEARN_MAX] = u
+                    n_gate += 1
+                else:
+                    learned[n_hull % LEARN_MAX] = u
+                    n_hull += 1
                 n_learned += 1
+
+        def current() -> np.ndarray:
+            if current_L[1] != n_learned:
+                current_L[0] = np.concatenate([learned[: min(n_hull, LEARN_MAX)],
+                                               learned[LEARN_MAX : LEARN_MAX + min(n_gate, GATE_LEARN_MAX)]])
+                current_L[1] = n_learned
+            return current_L[0]
 
         def learned_screen(Wa: np.ndarray, Wb: np.ndarray, ha: np.ndarray, hb: np.ndarray) -> np.ndarray:
             """(h,) bool: the pairs (``Wa[ha]``, ``Wb[hb]``) that reach the threshold along every
             learned normal (a pair's support is the larger of its two triplets')."""
-            L = learned[: min(n_learned, LEARN_MAX)]
+            L = current()
             ua, ia = np.unique(ha, return_inverse=True)
             ub, ib = np.unique(hb, return_inverse=True)
             Sa = (Wa[ua] @ L.T).max(axis=1)  # (rows, learned)
@@ -226,11 +245,14 @@ def candidate_grasps(
                         continue  # a hand's IK failed for this triplet since the block was screened
                     W = np.concatenate([Wr[a], Wl[b]])
                     if n_learned:
-                        L = learned[: min(n_learned, LEARN_MAX)]
+                        L = current()
                         along = (W @ L.T).max(axis=0)
                         if float(along.min()) < thr:
                             continue  # as weak as a grasp already rejected, along one of its facets
-                    if not strict_force_closure(W):
+                    closed, away = force_closure_gate(W)
+                    if not closed:
+                        if away is not None and LEARN_FROM_GATES:
+                            learn(away[None], gate=True)
                         continue
                     if n_learned and PRE_SEEDS:
                         weak = weak_directions(W, L[np.argsort(along, kind="stable")[:PRE_SEEDS]], thr, WEAK_TOPS, LEARN_PER_HULL)
