@@ -1,4 +1,5 @@
-"""Compiled inner loops (numba): the signed-distance lookup and the IK's clearance rows.
+"""Compiled inner loops (numba): the signed-distance lookup, the IK's clearance rows and the
+self-collision check's capsule test.
 
 An IK call evaluates its residual hundreds of times, and each evaluation reads the object's
 distance grid at up to 1,400 hand and wrist spheres; in numpy those reads are a few dozen
