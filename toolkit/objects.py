@@ -223,8 +223,9 @@ def load_object(
 
 
 def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, timings: dict | None = None):
-    """Points and outward normals of the cloud to search: a mesh's samples take their faces'
-    normals (``cfg.normals == "face"``), any other cloud a least-squares plane fit.
+    """Points and outward normals of the cloud to search: a least-squares plane fit (oriented by
+    the mesh's faces, the viewpoint or the barycenter), or with ``cfg.normals == "face"`` each of
+    a mesh's surface samples takes its own face's normal.
 
     Returns (points (n,3), normals (n,3), viewpoint or None)."""
     import time
