@@ -66,6 +66,27 @@ def test_an_unwritable_or_corrupt_cache_costs_only_the_rebuild(cache):
     assert diskcache.read("sdf", name) is None
 
 
+def test_mapped_entries_come_back_equal_and_a_broken_one_is_rebuilt(cache):
+    """write_mapped / read_mapped: the arrays back equal and read-only (memory-mapped); a
+    missing key or a file that is not an array gives None; writing again replaces a broken
+    entry.  The hand database is stored this way."""
+    from toolkit.robot.urdf import ROBOT_URDF
+
+    a = np.arange(24.0).reshape(2, 3, 4)
+    diskcache.write_mapped("t", "e", a=a, b=np.ones(3, dtype=np.int64))
+    got = diskcache.read_mapped("t", "e", ("a", "b"))
+    assert np.array_equal(got["a"], a) and got["b"].dtype == np.int64 and not got["a"].flags.writeable
+    assert diskcache.read_mapped("t", "e", ("a", "c")) is None
+    (diskcache.cache_dir("t") / "e" / "a.npy").write_bytes(b"garbage")
+    assert diskcache.read_mapped("t", "e", ("a",)) is None
+    diskcache.write_mapped("t", "e", a=2 * a)
+    assert np.array_equal(diskcache.read_mapped("t", "e", ("a",))["a"], 2 * a)
+    assert sorted(p.name for p in diskcache.cache_dir("t").iterdir()) == ["e"]  # no temporary left
+    handdb.hand_database(str(ROBOT_URDF), "left")
+    (entry,) = [p for p in diskcache.cache_dir("handdb").iterdir()]
+    assert entry.is_dir() and {p.name for p in entry.iterdir()} == {"fingers.npy", "points.npy", "pads.npy", "features.npy"}
+
+
 def test_keys_change_with_every_part():
     assert diskcache.key("a", 1) != diskcache.key("a", 2) != diskcache.key("b", 2)
     assert diskcache.key("a", 1) == diskcache.key("a", 1)

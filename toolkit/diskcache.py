@@ -2,7 +2,8 @@
 object's convex decomposition and distance grid, the hand's fingertip database).
 
 Entries live under ``$XDG_CACHE_HOME/bimanual-grasp-toolkit/<kind>/`` (default ``~/.cache``),
-one ``.npz`` per key.  A key is a hash of everything the entry depends on, including
+one ``.npz`` per key, or a folder of ``.npy`` files read memory-mapped (:func:`write_mapped`,
+:func:`read_mapped`: for large entries of which a query reads a few rows).  A key is a hash of everything the entry depends on, including
 :data:`FORMAT` and the builder's own parameters, so a changed input or builder is a new key,
 never a stale hit.  Writes go to a temporary file renamed into place (two processes that
 build the same entry both write a whole file).  The cache is an optimisation: a directory
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -55,9 +57,35 @@ def write(kind: str, name: str, **arrays: np.ndarray) -> None:
         pass
 
 
+def read_mapped(kind: str, name: str, keys: tuple[str, ...]) -> dict[str, np.ndarray] | None:
+    """The arrays ``keys`` of the folder entry ``name``, memory-mapped read-only (pages are
+    read when touched), or None when one is absent or unreadable."""
+    folder = cache_dir(kind) / name
+    try:
+        return {k: np.load(folder / f"{k}.npy", mmap_mode="r", allow_pickle=False) for k in keys}
+    except (OSError, ValueError):
+        return None
+
+
+def write_mapped(kind: str, name: str, **arrays: np.ndarray) -> None:
+    """Store ``arrays`` as the folder entry ``name`` (written aside, then renamed into place;
+    silently not when the cache cannot be written or another process was first)."""
+    folder = cache_dir(kind) / name
+    tmp = folder.with_name(f"{name}.{os.getpid()}.tmp")
+    try:
+        tmp.mkdir(parents=True, exist_ok=True)
+        for k, a in arrays.items():
+            np.save(tmp / f"{k}.npy", np.asarray(a), allow_pickle=False)
+        if folder.exists():  # one read_mapped could not read, or another process's equal one
+            shutil.rmtree(folder)
+        os.replace(tmp, folder)
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def file_hash(path: str | Path) -> str:
     """Content hash of a file (a URDF, say)."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:20]
 
 
-__all__ = ["cache_dir", "file_hash", "key", "read", "write"]
+__all__ = ["cache_dir", "file_hash", "key", "read", "read_mapped", "write", "write_mapped"]

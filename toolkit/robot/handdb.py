@@ -75,21 +75,21 @@ class HandDatabase:
 def hand_database(urdf: str, side: str, seed: int = 0) -> HandDatabase:
     """The database of ``side``: once per process, from the disk cache (:mod:`toolkit.diskcache`,
     keyed by the URDF's content, this module's source and the sampling's parameters) when it
-    holds it.  The entry keeps the features too: computing them is most of a cold start's
-    cost of the database."""
+    holds it.  The entry keeps the features too, and is memory-mapped: a query reads the
+    few configurations it fits, and the tree reads the features."""
     from scipy.spatial import cKDTree
 
-    from ..diskcache import file_hash, key, read, write
+    from ..diskcache import file_hash, key, read_mapped, write_mapped
     from .urdf import resolved_urdf
 
     name = key("handdb", file_hash(resolved_urdf(urdf)), file_hash(__file__), side, seed, PER_FINGER, COMBINATIONS,
                D_MIN_M, D_MIN_INDEX_MIDDLE_M, FINGERS)
-    hit = read("handdb", name)
-    if hit is None or "features" not in hit:
+    hit = read_mapped("handdb", name, ("fingers", "points", "pads", "features"))
+    if hit is None:
         hit = _sample_database(urdf, side, seed)
         hit["features"] = triangle_features(hit["points"], hit["pads"])
-        write("handdb", name, **hit)
-    return HandDatabase(side, hit["fingers"], hit["points"], hit["pads"], cKDTree(hit["features"]))
+        write_mapped("handdb", name, **hit)
+    return HandDatabase(side, hit["fingers"], hit["points"], hit["pads"], cKDTree(np.asarray(hit["features"])))
 
 
 def _sample_database(urdf: str, side: str, seed: int) -> dict[str, np.ndarray]:
