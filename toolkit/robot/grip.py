@@ -85,6 +85,18 @@ def cone_edges(inward: np.ndarray, mu: float, edges: int) -> np.ndarray:
     return np.array(cols).T
 
 
+def _cone_program(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mu: float, edges: int):
+    """What both grip programs are built from, with one weight per edge of each contact's
+    friction pyramid as the variables: ``E`` (3, n) the edges (:func:`cone_edges`), ``W`` (6, n)
+    each edge's force and torque about ``com``, ``N`` (k, n) each contact's normal component
+    (negated: ``N lambda <= -least`` bounds it from below)."""
+    E = cone_edges(inward, mu, edges)
+    r = np.repeat(np.asarray(points, dtype=float) - com, edges, axis=0)
+    W = np.vstack([E, np.cross(r, E.T).T])
+    N = -np.kron(np.eye(len(points)), np.ones(edges))
+    return E, W, N
+
+
 def balanced_grip_forces(
     points: np.ndarray, inward: np.ndarray, com: np.ndarray, load: np.ndarray, mu: float, min_normal: float,
     jacobians: list[np.ndarray] | None = None, edges: int = 8,
@@ -109,17 +121,10 @@ def balanced_grip_forces(
     from scipy.optimize import linprog
 
     k = len(points)
-    E = cone_edges(inward, mu, edges)
-    r = np.repeat(np.asarray(points, dtype=float) - com, edges, axis=0)
     n = k * edges
-    A_eq = np.vstack([E, np.cross(r, E.T).T])
+    E, A_eq, rows = _cone_program(points, inward, com, mu, edges)
     b_eq = np.concatenate([load, np.zeros(3)])
-    rows, b_ub = [], []
-    for i in range(k):  # normal component of contact i >= min_normal
-        row = np.zeros(n)
-        row[i * edges : (i + 1) * edges] = -1.0
-        rows.append(row)
-        b_ub.append(-min_normal)
+    b_ub = [-min_normal] * k  # normal component of each contact >= min_normal
     if jacobians is None:
         c = np.ones(n)
         A_ub = np.array(rows)
@@ -359,20 +364,14 @@ def holding_margin(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass
 
     k = len(points)
     weight = mass_kg * GRAVITY_M_S2
-    E = cone_edges(inward, mu, edges)
-    r = np.repeat(np.asarray(points, dtype=float) - com, edges, axis=0)
     n = k * edges
+    E, W, N = _cone_program(points, inward, com, mu, edges)
     # variables [lambda (n), beta]; forces E lambda + beta * weight * d = weight * z (no net torque)
     A_eq = np.zeros((6, n + 1))
-    A_eq[:3, :n] = E
-    A_eq[3:, :n] = np.cross(r, E.T).T
+    A_eq[:, :n] = W
     b_eq = np.array([0.0, 0.0, weight, 0.0, 0.0, 0.0])
-    rows, b_ub = [], []
-    for i in range(k):  # normal component >= min_normal_n
-        row = np.zeros(n + 1)
-        row[i * edges:(i + 1) * edges] = -1.0
-        rows.append(row)
-        b_ub.append(-min_normal_n)
+    rows = [np.append(row, 0.0) for row in N]  # normal component >= min_normal_n
+    b_ub = [-min_normal_n] * k
     for i, J in enumerate(jacobians):  # every finger joint within the limit, both signs
         T = J.T @ E[:, i * edges:(i + 1) * edges]
         for sign in (1.0, -1.0):
