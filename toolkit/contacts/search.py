@@ -152,7 +152,7 @@ def candidate_grasps(
         # facet normals of hulls below the threshold, then the gates' directions (two ring buffers)
         learned = np.zeros((LEARN_MAX + GATE_LEARN_MAX, 6))
         n_hull = n_gate = n_learned = 0
-        current_L: list = [None, -1]  # the learned normals in use, and n_learned when gathered
+        in_use, in_use_at = learned[:0], 0  # the learned normals gathered, and n_learned then
 
         # a 4-sided pyramid of half-width mu * sqrt(2) circumscribes the friction cone, so it holds
         # every linearised cone: the Q1 of its 24 wrenches (a hull far cheaper than of 48) bounds
@@ -181,11 +181,12 @@ def candidate_grasps(
                 n_learned += 1
 
         def current() -> np.ndarray:
-            if current_L[1] != n_learned:
-                current_L[0] = np.concatenate([learned[: min(n_hull, LEARN_MAX)],
-                                               learned[LEARN_MAX : LEARN_MAX + min(n_gate, GATE_LEARN_MAX)]])
-                current_L[1] = n_learned
-            return current_L[0]
+            nonlocal in_use, in_use_at
+            if in_use_at != n_learned:
+                in_use = np.concatenate([learned[: min(n_hull, LEARN_MAX)],
+                                         learned[LEARN_MAX : LEARN_MAX + min(n_gate, GATE_LEARN_MAX)]])
+                in_use_at = n_learned
+            return in_use
 
         def learned_screen(Wa: np.ndarray, Wb: np.ndarray, ha: np.ndarray, hb: np.ndarray) -> np.ndarray:
             """(h,) bool: the pairs (``Wa[ha]``, ``Wb[hb]``) that reach the threshold along every
