@@ -376,7 +376,7 @@ def test_bounding_capsules_hold_their_points_and_segment_distances_are_exact():
     link (every point within the radius of the segment) and the segment distance is exact:
     against a dense sampling of both segments, never above it, and within its spacing."""
     from toolkit.kernels import _segment_distance
-    from toolkit.robot.world import _bounding_capsule
+    from toolkit.robot.hulls import bounding_capsule as _bounding_capsule
 
     rng = np.random.default_rng(5)
     for _ in range(20):
@@ -398,3 +398,93 @@ def test_bounding_capsules_hold_their_points_and_segment_distances_are_exact():
         d = _segment_distance(p1, q1, p2, q2)
         step = (np.linalg.norm(q1 - p1) + np.linalg.norm(q2 - p2)) / 800
         assert d <= sampled + 1e-12 and d >= sampled - step, (k, d, sampled)
+
+
+def test_link_states_are_pybullets_without_pybullet(world):
+    """The compiled forward kinematics (kernels.link_states) gives PyBullet's centre-of-mass
+    frames of every link, on 50 random configurations."""
+    from toolkit.kernels import link_states
+
+    assert world._fk is not None
+    tables, _ = world._fk
+    m = world.model
+    rng = np.random.default_rng(5)
+    n = p.getNumJoints(world.robot, physicsClientId=world.client)
+    for _ in range(50):
+        q = rng.uniform(m.lower, m.upper)
+        out = np.empty((n, 7))
+        link_states(q, *tables, out)
+        world.set_q(q)
+        ref = np.array([s[0] + s[1] for s in p.getLinkStates(world.robot, list(range(n)), physicsClientId=world.client)])
+        assert np.abs(out[:, :3] - ref[:, :3]).max() < 1e-12
+        same = np.minimum(np.abs(out[:, 3:] - ref[:, 3:]).max(axis=1), np.abs(out[:, 3:] + ref[:, 3:]).max(axis=1))
+        assert same.max() < 1e-12
+
+
+@pytest.mark.parametrize("limit", [0.0, 0.01])
+def test_exact_shapes_never_certify_what_pybullet_finds_closer(world, limit):
+    """LinkHulls.clear says a pair is at least ``limit`` apart only when PyBullet's distance
+    is; and it does say so for most pairs PyBullet finds 3 mm beyond it (the UR5's hulls, the
+    hand's boxes and spheres), on 150 random configurations of every self pair."""
+    m = world.model
+    rng = np.random.default_rng(6)
+    pa, pb = world._pair_pa, world._pair_pb
+    lim = np.full(len(pa), limit)
+    wrong = far = certified_far = 0
+    for i in range(150):
+        q = np.clip(m.home + rng.normal(0.0, 0.4 if i % 2 else 1.0, m.n), m.lower, m.upper)
+        world.set_q(q)
+        world._link_centres()  # (the link states)
+        ok = world._hulls.clear(world._states, pa, pb, lim)
+        for n, (a, b) in enumerate(zip(world._pair_a_list, world._pair_b_list)):
+            res = p.getClosestPoints(world.robot, world.robot, limit + 0.02, linkIndexA=a, linkIndexB=b,
+                                     physicsClientId=world.client)
+            d = min(r[8] for r in res) if res else np.inf
+            wrong += bool(ok[n] and d < limit)
+            if limit + 0.003 < d < limit + 0.02:
+                far += 1
+                certified_far += bool(ok[n])
+    assert wrong == 0
+    assert far > 100 and certified_far > 0.9 * far, (far, certified_far)
+
+
+def test_support_is_certified_by_exact_shapes_only_when_pybullet_agrees(world):
+    """LinkHulls.clear_of_box against the table top: never clear when PyBullet finds a link
+    within the limit; clear for most configurations PyBullet finds 3 mm beyond it."""
+    world.add_support(top_z=0.35)
+    c, h = world._support_box
+    m = world.model
+    rng = np.random.default_rng(7)
+    rows = np.arange(len(world._col_links))
+    wrong = far = certified = 0
+    for i in range(200):
+        q = np.clip(m.home + rng.normal(0.0, 0.8, m.n), m.lower, m.upper)
+        world.set_q(q)
+        world._link_centres()
+        ok = world._hulls.clear_of_box(world._states, rows, c, h, 0.01)
+        res = p.getClosestPoints(world.robot, world.support_id, 0.05, physicsClientId=world.client)
+        d = min(r[8] for r in res) if res else np.inf
+        wrong += bool(ok and d < 0.01)
+        if d > 0.013:
+            far += 1
+            certified += bool(ok)
+    assert wrong == 0
+    assert far > 30 and certified > 0.9 * far, (far, certified)
+
+
+def test_in_collision_writes_into_pybullet_only_when_asked(world):
+    """A state check the bounding volumes and exact shapes decide leaves PyBullet's joints
+    alone; the next use of the body id (``robot``, ``client``) writes them, so PyBullet's own
+    answers are of the checked configuration."""
+    m = world.model
+    q = np.asarray(m.home, dtype=float).copy()
+    q[0] += 0.2
+    j = world._q_index[0]
+    arm = np.concatenate([m.indices(m.arm_joints[s]) for s in ("right", "left")])
+    assert not world.in_collision(q, pairs=world.moving_pairs(arm))  # (as a transit checks)
+    assert world._pending is not None  # not written yet
+    held = p.getJointState(world._body, j, physicsClientId=world._cid)[0]
+    assert held == pytest.approx(m.home[0])
+    tips = world.contact_points()  # PyBullet's forward kinematics: written first
+    assert p.getJointState(world.robot, j, physicsClientId=world.client)[0] == pytest.approx(q[0])
+    assert np.allclose(tips[("right", "thumb")], world.contact_points(q)[("right", "thumb")])

@@ -1,5 +1,5 @@
-"""Compiled inner loops (numba): the signed-distance lookup, the IK's clearance rows and the
-self-collision check's capsule test.
+"""Compiled inner loops (numba): the signed-distance lookup, the IK's clearance rows, the
+self-collision check's capsule test and the collision links' forward kinematics.
 
 An IK call evaluates its residual hundreds of times, and each evaluation reads the object's
 distance grid at up to 1,400 hand and wrist spheres; in numpy those reads are a few dozen
@@ -172,16 +172,154 @@ def deepest_violation(R, t, spheres, values, params):
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _rotate(qx, qy, qz, qw, vx, vy, vz):
+    """The vector (vx, vy, vz) turned by the unit quaternion (qx, qy, qz, qw)."""
+    tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
+    return vx + qw * tx + (qy * tz - qz * ty), vy + qw * ty + (qz * tx - qx * tz), vz + qw * tz + (qx * ty - qy * tx)
+
+
+@njit(cache=True, nogil=True)
+def _qmul(a, b, out):
+    """Quaternion product ``a * b`` (x, y, z, w) into ``out`` (4,)."""
+    ax, ay, az, aw = a[0], a[1], a[2], a[3]
+    bx, by, bz, bw = b[0], b[1], b[2], b[3]
+    out[0] = aw * bx + ax * bw + ay * bz - az * by
+    out[1] = aw * by - ax * bz + ay * bw + az * bx
+    out[2] = aw * bz + ax * by - ay * bx + az * bw
+    out[3] = aw * bw - ax * bx - ay * by - az * bz
+
+
+@njit(cache=True, nogil=True)
+def link_states(q, joint_link, parent, frame, axis, inertial, base, out):
+    """Forward kinematics of a PyBullet multibody as ``getLinkStates`` reports it: into ``out``
+    (n, 7) each link's centre-of-mass frame (position, quaternion x, y, z, w).
+
+    ``q`` (k,): the movable joints' values, ``joint_link`` (k,) the link each one moves; per
+    link (in index order, parents first): ``parent`` (-1: the base), ``frame`` (n, 7) the
+    joint frame in the parent's centre-of-mass frame, ``axis`` (n, 3) the joint axis (zero
+    for a fixed joint), ``inertial`` (n, 7) the centre-of-mass frame in the link frame;
+    ``base`` (7,) the base's centre-of-mass frame in the world."""
+    n = parent.shape[0]
+    angle = np.zeros(n)
+    for j in range(q.shape[0]):
+        angle[joint_link[j]] = q[j]
+    par = np.empty(7)
+    jq = np.empty(4)
+    r = np.empty(4)
+    lq = np.empty(4)
+    for i in range(n):
+        if parent[i] < 0:
+            par[:] = base
+        else:
+            par[:] = out[parent[i]]
+        # the joint frame's origin and orientation, then the joint's rotation about its axis
+        dx, dy, dz = _rotate(par[3], par[4], par[5], par[6], frame[i, 0], frame[i, 1], frame[i, 2])
+        ox, oy, oz = par[0] + dx, par[1] + dy, par[2] + dz
+        _qmul(par[3:7], frame[i, 3:7], jq)
+        h = 0.5 * angle[i]
+        s = np.sin(h)
+        r[0], r[1], r[2], r[3] = axis[i, 0] * s, axis[i, 1] * s, axis[i, 2] * s, np.cos(h)
+        _qmul(jq, r, lq)
+        # the centre of mass in the link frame
+        dx, dy, dz = _rotate(lq[0], lq[1], lq[2], lq[3], inertial[i, 0], inertial[i, 1], inertial[i, 2])
+        out[i, 0], out[i, 1], out[i, 2] = ox + dx, oy + dy, oz + dz
+        _qmul(lq, inertial[i, 3:7], out[i, 3:7])
+
+
 @njit(cache=True, nogil=True)
 def _posed(states, local, n, e, out):
     """Point ``local[n, e]`` (COM frame of link n) in the world, into ``out`` (3,): the link's
     COM position ``states[n, :3]`` and quaternion ``states[n, 3:7]`` (x, y, z, w)."""
-    vx, vy, vz = local[n, e, 0], local[n, e, 1], local[n, e, 2]
-    qx, qy, qz, qw = states[n, 3], states[n, 4], states[n, 5], states[n, 6]
-    tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
-    out[0] = states[n, 0] + vx + qw * tx + (qy * tz - qz * ty)
-    out[1] = states[n, 1] + vy + qw * ty + (qz * tx - qx * tz)
-    out[2] = states[n, 2] + vz + qw * tz + (qx * ty - qy * tx)
+    _posed_at(states, n, local[n, e], out)
+
+
+@njit(cache=True, nogil=True)
+def posed_points(states, local):
+    """(m, 3): point ``local[n]`` (centre-of-mass frame of link n) in the world, each link
+    posed by ``states`` (m, 7) as :func:`_posed` reads them."""
+    m = states.shape[0]
+    out = np.empty((m, 3))
+    for n in range(m):
+        _posed_at(states, n, local[n], out[n])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def capsules_box_gap(states, ends, radii, centre, half):
+    """(m,) per link: a lower bound of the distance from its capsule (``ends`` (m, 2, 3), COM
+    frame, ``radii`` (m,)), posed by ``states``, to the world-aligned box ``centre``, ``half``
+    (half extents): the largest per-axis gap between the segment's and the box's intervals,
+    less the radius."""
+    m = states.shape[0]
+    out = np.empty(m)
+    a, b = np.empty(3), np.empty(3)
+    for n in range(m):
+        _posed(states, ends, n, 0, a)
+        _posed(states, ends, n, 1, b)
+        g = -np.inf
+        for k in range(3):
+            lo, hi = min(a[k], b[k]), max(a[k], b[k])
+            g = max(g, centre[k] - half[k] - hi, lo - centre[k] - half[k])
+        out[n] = g - radii[n]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def near_shape_pairs(states, link_of, first, ends, radii, slack, pa, pb, limit):
+    """The shape pairs of link pairs ``pa[k]``, ``pb[k]`` whose bounding capsules are closer
+    than ``limit[k]`` plus the two shapes' ``slack``: (owner k, shape a, shape b) arrays, link
+    pair by link pair.  Link n's shapes are ``first[n]`` to ``first[n + 1]``, each with its
+    capsule (``ends`` (s, 2, 3) in its link's COM frame, ``radii``) on link ``link_of``."""
+    total = 0
+    for k in range(pa.shape[0]):
+        total += (first[pa[k] + 1] - first[pa[k]]) * (first[pb[k] + 1] - first[pb[k]])
+    owner = np.empty(total, dtype=np.int64)
+    sa = np.empty(total, dtype=np.int64)
+    sb = np.empty(total, dtype=np.int64)
+    a0, a1, b0, b1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    count = 0
+    for k in range(pa.shape[0]):
+        for x in range(first[pa[k]], first[pa[k] + 1]):
+            _posed_at(states, link_of[x], ends[x, 0], a0)
+            _posed_at(states, link_of[x], ends[x, 1], a1)
+            for y in range(first[pb[k]], first[pb[k] + 1]):
+                _posed_at(states, link_of[y], ends[y, 0], b0)
+                _posed_at(states, link_of[y], ends[y, 1], b1)
+                if _segment_distance(a0, a1, b0, b1) - radii[x] - radii[y] < limit[k] + slack[x] + slack[y]:
+                    owner[count], sa[count], sb[count] = k, x, y
+                    count += 1
+    return owner[:count], sa[:count], sb[:count]
+
+
+@njit(cache=True, nogil=True)
+def _posed_at(states, n, v, out):
+    """Point ``v`` (3,) of link n's COM frame in the world, into ``out``."""
+    dx, dy, dz = _rotate(states[n, 3], states[n, 4], states[n, 5], states[n, 6], v[0], v[1], v[2])
+    out[0], out[1], out[2] = states[n, 0] + dx, states[n, 1] + dy, states[n, 2] + dz
+
+
+@njit(cache=True, nogil=True)
+def posed_frames(states, link_of, R, t, which):
+    """(k, 3, 3) rotations and (k, 3) positions in the world of the frames ``which`` (k,),
+    frame s given in the centre-of-mass frame of link ``link_of[s]`` by ``R[s]``, ``t[s]``, the
+    links posed by ``states`` as :func:`_posed` reads them."""
+    k = which.shape[0]
+    out_R = np.empty((k, 3, 3))
+    out_t = np.empty((k, 3))
+    L = np.empty((3, 3))
+    for j in range(k):
+        s = which[j]
+        n = link_of[s]
+        x, y, z, w = states[n, 3], states[n, 4], states[n, 5], states[n, 6]
+        L[0, 0], L[0, 1], L[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+        L[1, 0], L[1, 1], L[1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+        L[2, 0], L[2, 1], L[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+        for a in range(3):
+            out_t[j, a] = states[n, a] + L[a, 0] * t[s, 0] + L[a, 1] * t[s, 1] + L[a, 2] * t[s, 2]
+            for b in range(3):
+                out_R[j, a, b] = L[a, 0] * R[s, 0, b] + L[a, 1] * R[s, 1, b] + L[a, 2] * R[s, 2, b]
+    return out_R, out_t
 
 
 @njit(cache=True, nogil=True)
@@ -238,4 +376,4 @@ def capsules_near(states, ends, radii, pa, pb, limit):
     return out
 
 
-__all__ = ["capsules_near", "clearance_rows", "deepest_violation", "sdf_query"]
+__all__ = ["capsules_box_gap", "near_shape_pairs", "posed_frames", "capsules_near", "clearance_rows", "deepest_violation", "link_states", "posed_points", "sdf_query"]

@@ -31,6 +31,10 @@ TOUCH_TOL_M = 1e-6
 SPHERE_SLACK_M = 1e-3
 #: a bounding sphere certifies a link clear of the support or the object with this much to spare
 CERTIFY_EPS_M = 1e-3
+#: the collision margin PyBullet's URDF import gives a convex hull (Bullet's
+#: gUrdfDefaultCollisionMargin): its hulls reach this far beyond their vertices' convex hull,
+#: so an exact distance between those hulls overstates PyBullet's by up to this per hull
+PYBULLET_HULL_MARGIN_M = 1e-3
 #: what a signed-distance grid's lower bound subtracts, in grid pitches: a cell's half diagonal
 #: (0.87) the mesh may fill anywhere, plus slack for a surface cell the samples missed
 SDF_ERROR_PITCHES = 1.5

@@ -21,11 +21,16 @@ PyBullet's own self-collision flag:
 
 ``in_collision`` (the planner's and IK's yes/no query) first tries to certify the support and
 the object clear without PyBullet: each link's bounding sphere against the support box
-(per-axis gap) and against the object's bounding box, then its signed-distance grid
-(``SignedDistance.lower_bound``: at the nearest node, the distance to the nearest cell the object
-occupies, surface cells included, less the node's distance and 1.5 pitches).  Only what is not
-certified goes to the exact queries, so the answer is theirs (``tests/test_world.py`` compares
-them on 800 configurations).  With ``pairs`` (e.g.
+(per-axis gap), then its capsule, then its exact shapes; against the object's bounding box,
+then its signed-distance grid (``SignedDistance.lower_bound``: at the nearest node, the
+distance to the nearest cell the object occupies, surface cells included, less the node's
+distance and 1.5 pitches); self pairs past their spheres and capsules by their exact shapes
+in coal (:class:`~toolkit.robot.hulls.LinkHulls`).  The link poses for all of it come from a
+compiled forward kinematics of PyBullet's own joint frames (:func:`~toolkit.kernels.link_states`),
+so ``q`` is written into PyBullet (50 us a write, whatever it changes) only when an exact query
+needs it: the ``robot`` and ``client`` properties write a pending configuration first.  Only
+what is not certified goes to the exact queries, so the answer is theirs
+(``tests/test_world.py`` compares them on 800 configurations).  With ``pairs`` (e.g.
 ``moving_pairs`` of the arm joints) it checks only the self pairs those joints move.
 
 Distances are signed (negative = penetration depth), metres.  A pair is reported when its
@@ -44,10 +49,10 @@ import numpy as np
 import pybullet as p
 
 from ..errors import InputError, ToolkitError
-from ..linalg import cross3
 from ..mesh import InteriorGrid, SignedDistance, convex_decomposition
 from ..tolerances import ALLOWED_DEPTH_M, CERTIFY_EPS_M, SPHERE_SLACK_M, TOUCH_TOL_M
 from .description import DESCRIPTION_FILE, SIDES, load_support
+from .hulls import LinkHulls, bounding_capsule
 from .urdf import USED_FINGERS, RobotModel, load_robot_model, resolved_urdf
 
 OBJECT = "object"
@@ -100,18 +105,6 @@ def _circumscribed_sphere_points(r: float) -> np.ndarray:
     return np.vstack(pts)
 
 
-def _bounding_capsule(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """(ends (2, 3), radius): a segment along the points' principal axis, spanning their
-    projections, and the largest distance of a point from it; the capsule contains the points
-    and so their convex hull."""
-    c = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
-    u = vt[0]
-    t = (points - c) @ u
-    ends = np.stack([c + t.min() * u, c + t.max() * u])
-    return ends, float(np.linalg.norm(points - (c + t[:, None] * u), axis=1).max())
-
-
 class World:
     """One PyBullet DIRECT session with the robot (fixed base), optionally an object and a support.
 
@@ -137,17 +130,22 @@ class World:
         self._states: np.ndarray | None = None
         self._centres: np.ndarray | None = None
         self._written: np.ndarray | None = None  # the joint values last written into PyBullet
+        self._pending: np.ndarray | None = None  # joint values not yet written (see _flush)
+        self._state_q: np.ndarray | None = None  # the q the link states are of; None: read PyBullet's
+        self._fk = None  # (tables, buffer) of kernels.link_states, None if it disagrees with PyBullet
+        self._hulls = None  # LinkHulls: the links' exact shapes for certifying self pairs
         self._cid = p.connect(p.DIRECT)
         if self._cid < 0:
             raise ToolkitError("pybullet: could not open a DIRECT client")
         self._k = {"physicsClientId": self._cid}
         try:
             flags = p.URDF_USE_IMPLICIT_CYLINDER | (0 if visuals else p.URDF_IGNORE_VISUAL_SHAPES)
-            self.robot = p.loadURDF(str(urdf_path), useFixedBase=True, flags=flags, **self._k)
+            self._body = p.loadURDF(str(urdf_path), useFixedBase=True, flags=flags, **self._k)
             self._index_joints()
             self._prepare_collision_links()
             self._prepare_self_pairs()
             self.set_q(self.model.home)
+            self._prepare_kinematics()
         except BaseException:
             self.close()
             raise
@@ -179,9 +177,21 @@ class World:
 
     @property
     def client(self) -> int:
+        """The PyBullet client id; the simulator holds the current configuration (:meth:`_flush`)."""
+        self._open()
+        self._flush()
+        return self._cid
+
+    @property
+    def robot(self) -> int:
+        """The robot's PyBullet body id; the simulator holds the current configuration."""
+        self._open()
+        self._flush()
+        return self._body
+
+    def _open(self) -> None:
         if self._cid < 0:
             raise WorldClosedError("this World is closed")
-        return self._cid
 
     def __repr__(self) -> str:
         state = "closed" if self.closed else f"client={self._cid}"
@@ -284,7 +294,7 @@ class World:
             links.append(i)
             centres.append(c)
             radii.append(np.linalg.norm(allp - c, axis=1).max())
-            ends, r = _bounding_capsule(allp)
+            ends, r = bounding_capsule(allp)
             caps.append(ends)
             cap_r.append(r)
             probes.append(probe_pts[0])
@@ -297,6 +307,39 @@ class World:
         self._col_probe = np.array(probes)
         self._col_names = [self._link_name[i] for i in links]
         self._col_pos = {i: n for n, i in enumerate(links)}
+
+    def _prepare_kinematics(self) -> None:
+        """The tables of :func:`~toolkit.kernels.link_states` (the link states without PyBullet),
+        kept only if they reproduce PyBullet's at the current configuration; and the links'
+        exact shapes (:class:`~toolkit.robot.hulls.LinkHulls`)."""
+        from ..kernels import link_states
+
+        body, k = self._body, self._k
+        n = p.getNumJoints(body, **k)
+        parent = np.empty(n, dtype=np.int64)
+        frame, axis, inertial = np.zeros((n, 7)), np.zeros((n, 3)), np.zeros((n, 7))
+        for i in range(n):
+            inf = p.getJointInfo(body, i, **k)
+            if inf[2] not in (p.JOINT_REVOLUTE, p.JOINT_FIXED) or inf[16] >= i:
+                return  # (prismatic joints, links out of order: PyBullet's states only)
+            parent[i] = inf[16]
+            # getJointInfo reports the joint frame's orientation inverted
+            frame[i, :3], frame[i, 3:6], frame[i, 6] = inf[14], -np.asarray(inf[15][:3]), inf[15][3]
+            if inf[2] == p.JOINT_REVOLUTE:
+                axis[i] = inf[13]
+            st = p.getLinkState(body, i, **k)
+            inertial[i, :3], inertial[i, 3:] = st[2], st[3]
+        bp, bo = p.getBasePositionAndOrientation(body, **k)
+        tables = (np.array(self._q_index, dtype=np.int64), parent, frame, axis, inertial, np.r_[bp, bo].astype(float))
+        buf = np.empty((n, 7))
+        link_states(self._q, *tables, buf)
+        ref = np.array([s[0] + s[1] for s in p.getLinkStates(body, list(range(n)), **k)])
+        # (a quaternion and its negative are the same rotation)
+        dq = np.minimum(np.abs(buf[:, 3:] - ref[:, 3:]).max(axis=1), np.abs(buf[:, 3:] + ref[:, 3:]).max(axis=1)).max()
+        if max(np.abs(buf[:, :3] - ref[:, :3]).max(), dq) < 1e-9:
+            self._fk = (tables, buf)
+            self._states = self._centres = None
+        self._hulls = LinkHulls(body, self._col_links, k)
 
     def _prepare_self_pairs(self) -> None:
         """Link pairs to check for self-collision (see the module docstring)."""
@@ -346,26 +389,40 @@ class World:
         )
 
     # ------------------------------------------------------------------------------ state
-    def _set_q_raw(self, q) -> None:
-        """Write ``q`` into PyBullet: the joints it changes, none when PyBullet holds ``q`` already
-        (the IK check asks for the contact points, then the collisions, of one q).  After
-        :meth:`forget_q` (physics steps move the joints) it writes every joint."""
+    def _set_q_raw(self, q, lazy: bool = False) -> None:
+        """Make ``q`` the configuration of the link states and of PyBullet.  ``lazy``: write it
+        into PyBullet only when something asks PyBullet (:meth:`_flush`), so a state check that
+        bounding volumes and exact shapes decide never pays the write."""
         q = np.array(q, dtype=float)
+        if self._state_q is None or not np.array_equal(q, self._state_q):
+            self._state_q = q
+            self._states = self._centres = None
+        self._pending = q
+        if not lazy:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Write the pending configuration into PyBullet: the joints it changes, none when PyBullet
+        holds it already (the IK check asks for the contact points, then the collisions, of one
+        q).  After :meth:`forget_q` (physics steps move the joints) it writes every joint."""
+        q = self._pending
+        if q is None:
+            return
+        self._pending = None
         if self._written is None:
-            p.resetJointStatesMultiDof(self.robot, self._q_index, [[x] for x in q.tolist()], **self._k)
+            p.resetJointStatesMultiDof(self._body, self._q_index, [[x] for x in q.tolist()], **self._k)
         else:
             ch = np.flatnonzero(q != self._written)
             if not len(ch):
-                return  # (and the cached link states stay right)
-            p.resetJointStatesMultiDof(self.robot, [self._q_index[i] for i in ch.tolist()],
+                return
+            p.resetJointStatesMultiDof(self._body, [self._q_index[i] for i in ch.tolist()],
                                        [[x] for x in q[ch].tolist()], **self._k)
         self._written = q
-        self._states = self._centres = None
 
     def forget_q(self) -> None:
-        """Say that the joints have moved outside :meth:`set_q` (physics steps): the next
-        ``set_q`` writes, whatever it was given."""
-        self._written = None
+        """Say that the joints have moved outside :meth:`set_q` (physics steps): the link states
+        are read from PyBullet, and the next ``set_q`` writes, whatever it was given."""
+        self._written = self._pending = self._state_q = None
         self._states = self._centres = None
 
     def set_q(self, q) -> None:
@@ -373,7 +430,7 @@ class World:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.model.n,):
             raise InputError(f"set_q: expected {self.model.n} joint values, got shape {q.shape}")
-        self.client  # raises when closed
+        self._open()
         self._set_q_raw(q)
         self._q = q.copy()
 
@@ -544,12 +601,19 @@ class World:
         """(m,3) world positions of one point per collision link, given in its COM frame."""
         a = self._states
         if a is None:  # (m, 7): COM position, quaternion xyzw; cached until the next set_q
-            sts = p.getLinkStates(self.robot, self._col_link_list, **self._kw())
-            n = len(sts)
-            a = self._states = np.fromiter(itertools.chain.from_iterable(s[0] + s[1] for s in sts), float, 7 * n).reshape(n, 7)
-        qv, qw = a[:, 3:6], a[:, 6:7]
-        t = 2.0 * cross3(qv, local)
-        return a[:, :3] + local + qw * t + cross3(qv, t)
+            if self._fk is not None and self._state_q is not None:
+                from ..kernels import link_states
+
+                tables, buf = self._fk
+                link_states(self._state_q, *tables, buf)
+                a = self._states = buf[self._col_links]
+            else:
+                sts = p.getLinkStates(self.robot, self._col_link_list, **self._kw())
+                n = len(sts)
+                a = self._states = np.fromiter(itertools.chain.from_iterable(s[0] + s[1] for s in sts), float, 7 * n).reshape(n, 7)
+        from ..kernels import posed_points
+
+        return posed_points(a, local)
 
     def _pair_limits(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
         """Per pair: distance threshold and squared centre distance under which the bounding
@@ -582,7 +646,11 @@ class World:
 
             todo = todo[capsules_near(self._states, self._cap_ends, self._cap_radius, self._pair_pa[todo],
                                       self._pair_pb[todo], thr[todo] + SPHERE_SLACK_M)]
+        if len(todo) and self._hulls is not None:
+            todo = todo[~self._hulls.clear(self._states, self._pair_pa[todo], self._pair_pb[todo], thr[todo] + CERTIFY_EPS_M)]
         out: list[Collision] = []
+        if not len(todo):
+            return out
         body, k = self.robot, self._k
         for i in todo.tolist():
             a, b, t = self._pair_a_list[i], self._pair_b_list[i], float(thr[i])
@@ -665,8 +733,15 @@ class World:
         ``pairs``: the self-collision pairs to check (indices into :attr:`self_pairs`, e.g.
         :meth:`moving_pairs`; default all).  The support and the object are queried only for
         the links that bounding spheres do not certify clear (:meth:`_certified`): the same
-        answer, without PyBullet's mesh queries for a robot far from the object."""
-        self.set_q(q)
+        answer, without PyBullet's mesh queries for a robot far from the object, and the self
+        pairs that the links' exact shapes keep apart (:class:`~toolkit.robot.hulls.LinkHulls`)
+        without writing ``q`` into PyBullet: it is written when an exact query needs it."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.model.n,):
+            raise InputError(f"in_collision: expected {self.model.n} joint values, got shape {q.shape}")
+        self._open()
+        self._set_q_raw(q, lazy=True)
+        self._q = q.copy()
         allowed = tuple(allowed_object_links)
         margin = float(margin)
         table = margin if support_margin is None else float(support_margin)
@@ -689,7 +764,13 @@ class World:
             c, h = self._support_box
             gap = (np.abs(centre - c) - h).max(axis=1)
             table = margin if support_margin is None else support_margin
-            sup = bool(np.all(gap - self._col_radius >= table + CERTIFY_EPS_M))
+            near = np.flatnonzero(gap - self._col_radius < table + CERTIFY_EPS_M)
+            if len(near):  # their capsules, then their exact shapes, decide what spheres do not
+                from ..kernels import capsules_box_gap
+
+                st = self._states[near]
+                near = near[capsules_box_gap(st, self._cap_ends[near], self._cap_radius[near], c, h) < table + CERTIFY_EPS_M]
+            sup = not len(near) or (self._hulls is not None and self._hulls.clear_of_box(self._states, near, c, h, table + CERTIFY_EPS_M))
         if self.object_id is None:
             return sup, True
         key = (allowed, margin)
