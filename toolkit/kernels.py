@@ -246,6 +246,69 @@ def posed_points(states, local):
 
 
 @njit(cache=True, nogil=True)
+def screen_links(states, centre_local, radius, ends, cap_radius, sup_c, sup_h, sup_lim, obj_lo, obj_hi, obj_need,
+                 pa, pb, reach2, cap_lim, pairs):
+    """One pass of a state check's bounding-volume tests, links posed by ``states`` (m, 7).
+
+    Returns (centres (m, 3) of the links' bounding spheres (``centre_local``, ``radius``), the
+    links whose sphere and then capsule (``ends``, ``cap_radius``) come within ``sup_lim`` of
+    the world-aligned support box ``sup_c``, ``sup_h`` (none when ``sup_h[0] < 0``), the links
+    whose sphere comes within ``obj_need[n]`` of the object's bounding box ``obj_lo``,
+    ``obj_hi`` (none when ``obj_need`` is empty), and the self pairs of ``pairs`` (indices
+    into ``pa``, ``pb``) whose spheres' centres are closer than ``sqrt(reach2)`` and whose
+    capsules are closer than ``cap_lim``)."""
+    m = states.shape[0]
+    c = np.empty((m, 3))
+    for n in range(m):
+        _posed_at(states, n, centre_local[n], c[n])
+    a, b, a1, b1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    sup = np.empty(m, dtype=np.int64)
+    ns = 0
+    if sup_h[0] >= 0.0:
+        for n in range(m):
+            g = -np.inf
+            for k in range(3):
+                g = max(g, abs(c[n, k] - sup_c[k]) - sup_h[k])
+            if g - radius[n] >= sup_lim:
+                continue
+            _posed_at(states, n, ends[n, 0], a)
+            _posed_at(states, n, ends[n, 1], b)
+            g = -np.inf
+            for k in range(3):
+                lo, hi = min(a[k], b[k]), max(a[k], b[k])
+                g = max(g, sup_c[k] - sup_h[k] - hi, lo - sup_c[k] - sup_h[k])
+            if g - cap_radius[n] < sup_lim:
+                sup[ns] = n
+                ns += 1
+    obj = np.empty(m, dtype=np.int64)
+    no = 0
+    if obj_need.shape[0] == m:
+        for n in range(m):
+            g = -np.inf
+            for k in range(3):
+                g = max(g, obj_lo[k] - c[n, k], c[n, k] - obj_hi[k])
+            if g < obj_need[n]:
+                obj[no] = n
+                no += 1
+    todo = np.empty(pairs.shape[0], dtype=np.int64)
+    nt = 0
+    for j in range(pairs.shape[0]):
+        i = pairs[j]
+        x, y = pa[i], pb[i]
+        d2 = (c[x, 0] - c[y, 0]) ** 2 + (c[x, 1] - c[y, 1]) ** 2 + (c[x, 2] - c[y, 2]) ** 2
+        if d2 >= reach2[i]:
+            continue
+        _posed_at(states, x, ends[x, 0], a)
+        _posed_at(states, x, ends[x, 1], a1)
+        _posed_at(states, y, ends[y, 0], b)
+        _posed_at(states, y, ends[y, 1], b1)
+        if _segment_distance(a, a1, b, b1) - cap_radius[x] - cap_radius[y] < cap_lim[i]:
+            todo[nt] = i
+            nt += 1
+    return c, sup[:ns], obj[:no], todo[:nt]
+
+
+@njit(cache=True, nogil=True)
 def capsules_box_gap(states, ends, radii, centre, half):
     """(m,) per link: a lower bound of the distance from its capsule (``ends`` (m, 2, 3), COM
     frame, ``radii`` (m,)), posed by ``states``, to the world-aligned box ``centre``, ``half``
@@ -376,4 +439,4 @@ def capsules_near(states, ends, radii, pa, pb, limit):
     return out
 
 
-__all__ = ["capsules_box_gap", "near_shape_pairs", "posed_frames", "capsules_near", "clearance_rows", "deepest_violation", "link_states", "posed_points", "sdf_query"]
+__all__ = ["screen_links", "capsules_box_gap", "near_shape_pairs", "posed_frames", "capsules_near", "clearance_rows", "deepest_violation", "link_states", "posed_points", "sdf_query"]

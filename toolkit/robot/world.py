@@ -370,7 +370,10 @@ class World:
         self._pair_b_list = self._pair_b.tolist()
         self._pair_pa = np.array([self._col_pos[a] for a in self._pair_a], dtype=int)
         self._pair_pb = np.array([self._col_pos[b] for b in self._pair_b], dtype=int)
-        self._pair_flat = self._pair_pa * len(self._col_links) + self._pair_pb
+        self._all_pairs = np.arange(len(keep), dtype=np.int64)
+        self._no_pairs = np.empty(0, dtype=np.int64)
+        self._no_box = (np.zeros(3), np.full(3, -1.0))  # (an empty box for screen_links)
+        self._no_need = np.empty(0)
         self._pair_rsum = self._col_radius[self._pair_pa] + self._col_radius[self._pair_pb]
         self._limits: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         palms = {s: self.model.palm_links[s] for s in SIDES}
@@ -597,10 +600,12 @@ class World:
             self._centres = self._link_points(self._col_centre)
         return self._centres
 
-    def _link_points(self, local: np.ndarray) -> np.ndarray:
-        """(m,3) world positions of one point per collision link, given in its COM frame."""
+    def _link_states(self) -> np.ndarray:
+        """(m, 7) the collision links' COM frames (position, quaternion xyzw) at the current q:
+        by :func:`~toolkit.kernels.link_states`, or PyBullet's after :meth:`forget_q`; cached
+        until the configuration changes."""
         a = self._states
-        if a is None:  # (m, 7): COM position, quaternion xyzw; cached until the next set_q
+        if a is None:
             if self._fk is not None and self._state_q is not None:
                 from ..kernels import link_states
 
@@ -611,18 +616,22 @@ class World:
                 sts = p.getLinkStates(self.robot, self._col_link_list, **self._kw())
                 n = len(sts)
                 a = self._states = np.fromiter(itertools.chain.from_iterable(s[0] + s[1] for s in sts), float, 7 * n).reshape(n, 7)
+        return a
+
+    def _link_points(self, local: np.ndarray) -> np.ndarray:
+        """(m,3) world positions of one point per collision link, given in its COM frame."""
         from ..kernels import posed_points
 
-        return posed_points(a, local)
+        return posed_points(self._link_states(), local)
 
-    def _pair_limits(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
-        """Per pair: distance threshold and squared centre distance under which the bounding
-        spheres may be within it (cached per margin)."""
+    def _pair_limits(self, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per pair: distance threshold, squared centre distance under which the bounding
+        spheres may be within it, and the capsules' limit (cached per margin)."""
         hit = self._limits.get(margin)
         if hit is None:
             thr = np.where(self._pair_in_hand, 0.0, margin)
             reach = np.maximum(self._pair_rsum + thr + SPHERE_SLACK_M, 0.0)
-            hit = self._limits[margin] = (thr, reach**2)
+            hit = self._limits[margin] = (thr, reach**2, thr + SPHERE_SLACK_M)
             if len(self._limits) > 16:
                 self._limits.pop(next(iter(self._limits)))
         return hit
@@ -631,21 +640,13 @@ class World:
         """Self-collisions at the current q: link pairs closer than ``margin`` (pairs inside one
         hand or two joints apart: closer than 0), each as Collision(link_a, link_b, distance).
         ``pairs``: only these indices into :attr:`self_pairs` (default: all)."""
-        centre = self._link_centres()
-        thr, lim = self._pair_limits(float(margin))
-        # squared centre distances of the pairs from the Gram matrix (one product over the 60 links)
-        g = centre @ centre.T
-        sq = g.diagonal()
-        if pairs is None:
-            todo = np.flatnonzero((sq[:, None] + sq - 2.0 * g).take(self._pair_flat) < lim)
-        else:
-            pairs = np.asarray(pairs, dtype=int)
-            todo = pairs[(sq[:, None] + sq - 2.0 * g).take(self._pair_flat[pairs]) < lim[pairs]]
-        if len(todo):
-            from ..kernels import capsules_near
+        _, _, todo = self._screen((), float(margin), None, pairs)
+        return self._exact_self(todo, float(margin), first)
 
-            todo = todo[capsules_near(self._states, self._cap_ends, self._cap_radius, self._pair_pa[todo],
-                                      self._pair_pb[todo], thr[todo] + SPHERE_SLACK_M)]
+    def _exact_self(self, todo: np.ndarray, margin: float, first: bool) -> list[Collision]:
+        """The pairs ``todo`` (past their bounding volumes) that the links' exact shapes do not
+        certify clear, queried in PyBullet: those closer than their threshold."""
+        thr = self._pair_limits(margin)[0]
         if len(todo) and self._hulls is not None:
             todo = todo[~self._hulls.clear(self._states, self._pair_pa[todo], self._pair_pb[todo], thr[todo] + CERTIFY_EPS_M)]
         out: list[Collision] = []
@@ -745,34 +746,17 @@ class World:
         allowed = tuple(allowed_object_links)
         margin = float(margin)
         table = margin if support_margin is None else float(support_margin)
-        sup, obj = self._certified(allowed, margin, table)
+        sup_near, obj_near, todo = self._screen(allowed, margin, table, pairs)
         return bool(
-            (not sup and self.support_collisions(table, first=True))
-            or (not obj and self.object_collisions(allowed, margin, first=True))
-            or self.self_collisions(margin, first=True, pairs=pairs)
+            (not self._support_clear(sup_near, table) and self.support_collisions(table, first=True))
+            or (not self._object_clear(obj_near, allowed, margin) and self.object_collisions(allowed, margin, first=True))
+            or self._exact_self(todo, margin, first=True)
         )
 
-    def _certified(self, allowed: tuple[str, ...], margin: float, support_margin: float | None = None) -> tuple[bool, bool]:
-        """(support, object): True when every link's bounding sphere is farther than its
-        threshold (plus CERTIFY_EPS_M) from the support box (its largest per-axis gap), or from
-        the object (the gap to its bounding box, else the lower bound of its signed-distance
-        grid, plus a voxel of the interior grid, whose probes :meth:`object_collisions` also
-        reads).  Conservative: True only where the exact queries find nothing."""
-        centre = self._link_centres()
-        sup = self.support_id is None
-        if not sup:  # the largest per-axis gap to the box is at most the distance to it
-            c, h = self._support_box
-            gap = (np.abs(centre - c) - h).max(axis=1)
-            table = margin if support_margin is None else support_margin
-            near = np.flatnonzero(gap - self._col_radius < table + CERTIFY_EPS_M)
-            if len(near):  # their capsules, then their exact shapes, decide what spheres do not
-                from ..kernels import capsules_box_gap
-
-                st = self._states[near]
-                near = near[capsules_box_gap(st, self._cap_ends[near], self._cap_radius[near], c, h) < table + CERTIFY_EPS_M]
-            sup = not len(near) or (self._hulls is not None and self._hulls.clear_of_box(self._states, near, c, h, table + CERTIFY_EPS_M))
-        if self.object_id is None:
-            return sup, True
+    def _object_need(self, allowed: tuple[str, ...], margin: float) -> np.ndarray:
+        """Per link: how far its bounding sphere's centre must stay from the object for the link
+        to be clear (its radius, the threshold, a voxel of the interior grid, whose probes
+        :meth:`object_collisions` also reads, and CERTIFY_EPS_M); cached per (allowed, margin)."""
         key = (allowed, margin)
         need = self._certify_need.get(key)
         if need is None:
@@ -782,11 +766,58 @@ class World:
             if len(self._certify_need) > 16:
                 self._certify_need.clear()
             self._certify_need[key] = need
-        # links whose sphere stays off the object's bounding box are clear; the grid decides the rest
-        lo, hi = self._object_bounds
-        gap = np.maximum(lo - centre, centre - hi).max(axis=1)
-        near = np.flatnonzero(gap < need)
-        return sup, bool(not len(near) or np.all(self._object_sdf().lower_bound(centre[near]) >= need[near]))
+        return need
+
+    def _screen(self, allowed: tuple[str, ...], margin: float, table: float | None, pairs: np.ndarray | None):
+        """The bounding-volume tests of a state check in one compiled pass
+        (:func:`~toolkit.kernels.screen_links`): (links near the support, links near the
+        object, self pairs near each other), the first two empty when ``table`` is None (no
+        support or object tests) or there is no support or object; ``pairs`` indices into
+        :attr:`self_pairs` (None: all)."""
+        from ..kernels import screen_links
+
+        states = self._link_states()
+        _, reach2, caplim = self._pair_limits(margin)
+        if table is not None and self.support_id is not None:
+            c, h = self._support_box
+        else:
+            c, h = self._no_box
+        need = self._object_need(allowed, margin) if table is not None and self.object_id is not None else self._no_need
+        lo, hi = self._object_bounds if self._object_bounds is not None else self._no_box
+        centre, sup, obj, todo = screen_links(
+            states, self._col_centre, self._col_radius, self._cap_ends, self._cap_radius, c, h,
+            float(table if table is not None else 0.0) + CERTIFY_EPS_M, lo, hi, need, self._pair_pa, self._pair_pb,
+            reach2, caplim, self._all_pairs if pairs is None else np.asarray(pairs, dtype=np.int64))
+        if self._centres is None:
+            self._centres = centre
+        return sup, obj, todo
+
+    def _certified(self, allowed: tuple[str, ...], margin: float, support_margin: float | None = None) -> tuple[bool, bool]:
+        """(support, object): True when every link is certified farther than its threshold
+        (plus CERTIFY_EPS_M) from the support box (by its bounding sphere's largest per-axis
+        gap, its capsule's, then its exact shapes), or from the object (by its sphere's gap to
+        the object's bounding box, else the lower bound of its signed-distance grid).
+        Conservative: True only where the exact queries find nothing."""
+        table = margin if support_margin is None else support_margin
+        sup_near, obj_near, _ = self._screen(allowed, margin, table, self._no_pairs)
+        return self._support_clear(sup_near, table), self._object_clear(obj_near, allowed, margin)
+
+    def _support_clear(self, near: np.ndarray, table: float) -> bool:
+        """Whether the links ``near`` the support (by their capsules) are clear of it by their
+        exact shapes."""
+        if not len(near):
+            return True
+        c, h = self._support_box
+        return self._hulls is not None and self._hulls.clear_of_box(self._states, near, c, h, table + CERTIFY_EPS_M)
+
+    def _object_clear(self, near: np.ndarray, allowed: tuple[str, ...], margin: float) -> bool:
+        """Whether the links ``near`` the object's bounding box are clear of it by its grid
+        (coal's distance to the object's triangles would decide more, but costs more than
+        PyBullet's query on meshes of thousands of faces)."""
+        if not len(near):
+            return True
+        need = self._object_need(allowed, margin)
+        return bool(np.all(self._object_sdf().lower_bound(self._link_centres()[near]) >= need[near]))
 
     def _object_sdf(self):
         if self._sdf is None:
