@@ -1,8 +1,8 @@
 # The README's main job: every IK solver on the force-closure grasps of every catalog object.
 #   toolkit run experiments/ablation.yaml       -> results/ablation/ (relative to the current folder)
 # Sized to finish in under 10 minutes on 2 cores with the process executor (440 trials in
-# 7 min 27 s; the paper's Jacobian transpose takes most of it, 4.5 s per trial, then PyBullet's
-# IK, 3.5 s, as the search's later passes, the pinch and the relaxed end-cap test, give a trial
+# 6 min; the paper's Jacobian transpose takes most of it, 3.5 s per trial, then PyBullet's
+# IK, 2.6 s, as the search's later passes, the pinch and the relaxed end-cap test, give a trial
 # whose first 5 candidates all fail 5 more each).
 # Each trial hands at most 5 force-closure candidates to IK, and each solver is bounded by
 # restarts and iterations; the wall-clock budgets (time_budget_s) are only a safety net that

@@ -439,4 +439,7 @@ def capsules_near(states, ends, radii, pa, pb, limit):
     return out
 
 
-__all__ = ["screen_links", "capsules_box_gap", "near_shape_pairs", "posed_frames", "capsules_near", "clearance_rows", "deepest_violation", "link_states", "posed_points", "sdf_query"]
+__all__ = [
+    "capsules_box_gap", "capsules_near", "clearance_rows", "deepest_violation", "link_states", "near_shape_pairs",
+    "posed_frames", "posed_points", "screen_links", "sdf_query",
+]
