@@ -488,3 +488,17 @@ def test_in_collision_writes_into_pybullet_only_when_asked(world):
     tips = world.contact_points()  # PyBullet's forward kinematics: written first
     assert p.getJointState(world.robot, j, physicsClientId=world.client)[0] == pytest.approx(q[0])
     assert np.allclose(tips[("right", "thumb")], world.contact_points(q)[("right", "thumb")])
+
+
+def test_without_the_compiled_kinematics_the_answers_are_the_same(world):
+    """A world whose joints the compiled forward kinematics cannot follow reads PyBullet's link
+    states instead (written first); its state checks answer as the compiled ones, on 100
+    configurations around the home pose."""
+    m = world.model
+    rng = np.random.default_rng(9)
+    with World() as plain:
+        plain._fk = None
+        for _ in range(100):
+            q = np.clip(m.home + rng.normal(0.0, 0.6, m.n), m.lower, m.upper)
+            assert plain.in_collision(q) == world.in_collision(q)
+            assert plain.in_collision(q, margin=0.02) == world.in_collision(q, margin=0.02)

@@ -315,6 +315,7 @@ class World:
         from ..kernels import link_states
 
         body, k = self._body, self._k
+        self._hulls = LinkHulls(body, self._col_links, k)
         n = p.getNumJoints(body, **k)
         parent = np.empty(n, dtype=np.int64)
         frame, axis, inertial = np.zeros((n, 7)), np.zeros((n, 3)), np.zeros((n, 7))
@@ -339,7 +340,6 @@ class World:
         if max(np.abs(buf[:, :3] - ref[:, :3]).max(), dq) < 1e-9:
             self._fk = (tables, buf)
             self._states = self._centres = None
-        self._hulls = LinkHulls(body, self._col_links, k)
 
     def _prepare_self_pairs(self) -> None:
         """Link pairs to check for self-collision (see the module docstring)."""
@@ -375,7 +375,7 @@ class World:
         self._no_box = (np.zeros(3), np.full(3, -1.0))  # (an empty box for screen_links)
         self._no_need = np.empty(0)
         self._pair_rsum = self._col_radius[self._pair_pa] + self._col_radius[self._pair_pb]
-        self._limits: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._limits: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         palms = {s: self.model.palm_links[s] for s in SIDES}
         hand_links = {s: set() for s in SIDES}
         for i in self._col_links:
