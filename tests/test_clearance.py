@@ -58,6 +58,45 @@ def test_signed_distance_lower_bound_is_below_the_exact_distance(name):
     assert np.median(exact[near] - lb[near]) < 3 * sdf.pitch
 
 
+def _lower_bound_numpy(sdf: SignedDistance, pts: np.ndarray) -> np.ndarray:
+    """SignedDistance.lower_bound in numpy (its compiled kernel is the same arithmetic)."""
+    from toolkit.tolerances import SDF_ERROR_PITCHES
+
+    g = np.rint((pts - sdf.lo) * (1.0 / sdf.pitch))
+    hi = np.array(sdf.values.shape) - 1
+    gc = np.clip(g, 0, hi)
+    dv = pts - (sdf.lo + gc * sdf.pitch)
+    node = tuple(gc.astype(int).T)
+    d = sdf.values[node]
+    if sdf.outer is not None:
+        o = sdf.outer[node]
+        d = np.where(o > 0, o, np.minimum(d, 0.0))
+    lb = d - np.sqrt(np.einsum("ij,ij->i", dv, dv)) - SDF_ERROR_PITCHES * sdf.pitch
+    off = (g != gc).any(axis=1)
+    out = np.maximum(np.maximum(sdf.lo - pts[off], pts[off] - (sdf.lo + hi * sdf.pitch)), 0.0)
+    lb[off] = np.linalg.norm(out, axis=1) + sdf.pad
+    return lb
+
+
+@pytest.mark.parametrize("name", ["bunny", "pan"])
+def test_signed_distance_lower_bound_kernel_is_the_numpy_formula(name):
+    """The compiled lower bound gives the numpy formulation's numbers, on the surface, inside,
+    and off the grid (and without the outer grid)."""
+    import dataclasses
+
+    from toolkit.objects import load_object
+
+    mesh = load_object(name).mesh
+    sdf = SignedDistance.from_mesh(mesh)
+    rng = np.random.default_rng(4)
+    pts = np.vstack([mesh.sample(2000) + rng.normal(0.0, 0.004, (2000, 3)),
+                     mesh.bounds[0] - 0.3 + rng.random((2000, 3)) * (mesh.extents + 0.6)])
+    for s in (sdf, dataclasses.replace(sdf, outer=None)):
+        want = _lower_bound_numpy(s, pts)
+        assert np.allclose(s.lower_bound(pts), want, rtol=0.0, atol=1e-12)
+        assert (want < 0).any() and (want > s.pad).any()  # inside and off the grid were both met
+
+
 def test_signed_distance_outside_the_grid_grows():
     mesh = trimesh.creation.box([0.2, 0.2, 0.2])
     sdf = SignedDistance.from_mesh(mesh)

@@ -309,6 +309,44 @@ def screen_links(states, centre_local, radius, ends, cap_radius, sup_c, sup_h, s
 
 
 @njit(cache=True, nogil=True)
+def sdf_lower_bound(values, outer, lo, pitch, pad, slack, pts):
+    """:meth:`toolkit.mesh.SignedDistance.lower_bound` term by term: (m,) per point of ``pts``
+    (m, 3), at its nearest node of the grid ``values`` (``lo``, ``pitch``), the distance to the
+    nearest occupied cell's node ``outer`` (signed values where it is 0; ``outer`` of shape
+    (0, 0, 0): ``values`` stand in) less the distance to that node and ``slack``; off the
+    grid, the distance to its box plus ``pad``."""
+    m = pts.shape[0]
+    out = np.empty(m)
+    inv = 1.0 / pitch
+    has_outer = outer.shape[0] > 0
+    node = np.empty(3, dtype=np.int64)
+    for n in range(m):
+        off = False
+        dd = 0.0
+        gap = 0.0
+        for k in range(3):
+            g = np.rint((pts[n, k] - lo[k]) * inv)
+            hi = values.shape[k] - 1
+            gc = min(max(g, 0.0), float(hi))
+            if g != gc:
+                off = True
+            node[k] = int(gc)
+            dv = pts[n, k] - (lo[k] + gc * pitch)
+            dd += dv * dv
+            e = max(max(lo[k] - pts[n, k], pts[n, k] - (lo[k] + hi * pitch)), 0.0)
+            gap += e * e
+        if off:
+            out[n] = np.sqrt(gap) + pad
+            continue
+        d = values[node[0], node[1], node[2]]
+        if has_outer:
+            o = outer[node[0], node[1], node[2]]
+            d = o if o > 0 else min(d, 0.0)
+        out[n] = d - np.sqrt(dd) - slack
+    return out
+
+
+@njit(cache=True, nogil=True)
 def capsules_box_gap(states, ends, radii, centre, half):
     """(m,) per link: a lower bound of the distance from its capsule (``ends`` (m, 2, 3), COM
     frame, ``radii`` (m,)), posed by ``states``, to the world-aligned box ``centre``, ``half``
@@ -441,5 +479,5 @@ def capsules_near(states, ends, radii, pa, pb, limit):
 
 __all__ = [
     "capsules_box_gap", "capsules_near", "clearance_rows", "deepest_violation", "link_states", "near_shape_pairs",
-    "posed_frames", "posed_points", "screen_links", "sdf_query",
+    "posed_frames", "posed_points", "screen_links", "sdf_lower_bound", "sdf_query",
 ]

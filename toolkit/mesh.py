@@ -106,6 +106,9 @@ class InteriorGrid:
         return out
 
 
+_NO_GRID = np.zeros((0, 0, 0))  # (no outer grid, for kernels.sdf_lower_bound)
+
+
 @dataclass(frozen=True)
 class SignedDistance:
     """Signed distance to a mesh on a regular grid (negative inside), trilinear between nodes.
@@ -144,22 +147,11 @@ class SignedDistance:
         pitches (a cell's half diagonal, 0.87, and slack for surface cells the samples
         missed); in an occupied cell, the signed value (at most 0) less the same; off the grid,
         the distance to the grid's box plus its padding (the mesh is inside the padding)."""
-        pts = np.asarray(pts, dtype=float)
-        g = np.rint((pts - self.lo) * (1.0 / self.pitch))
-        hi = np.array(self.values.shape) - 1
-        gc = np.clip(g, 0, hi)
-        dv = pts - (self.lo + gc * self.pitch)
-        node = tuple(gc.astype(int).T)
-        d = self.values[node]
-        if self.outer is not None:  # inside (an occupied cell): the signed values, at most 0
-            o = self.outer[node]
-            d = np.where(o > 0, o, np.minimum(d, 0.0))
-        lb = d - np.sqrt(np.einsum("ij,ij->i", dv, dv)) - SDF_ERROR_PITCHES * self.pitch
-        off = (g != gc).any(axis=1)
-        if off.any():
-            out = np.maximum(np.maximum(self.lo - pts[off], pts[off] - (self.lo + hi * self.pitch)), 0.0)
-            lb[off] = np.linalg.norm(out, axis=1) + self.pad
-        return lb
+        from .kernels import sdf_lower_bound
+
+        outer = self.outer if self.outer is not None else _NO_GRID
+        return sdf_lower_bound(self.values, outer, np.asarray(self.lo, dtype=float), float(self.pitch), float(self.pad),
+                               SDF_ERROR_PITCHES * self.pitch, np.ascontiguousarray(pts, dtype=float).reshape(-1, 3))
 
     def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(distance (m,), gradient (m, 3)) at ``pts`` (m, 3); outside the grid the distance
