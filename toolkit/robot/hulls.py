@@ -20,11 +20,13 @@ pair (``tests/test_world.py`` checks the bound on random configurations).
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pybullet as p
 
+from ..errors import InputError
 from ..tolerances import PYBULLET_HULL_MARGIN_M
 
 
@@ -66,60 +68,92 @@ def bounding_capsule(points: np.ndarray) -> tuple[np.ndarray, float]:
     return ends, float(np.linalg.norm(points - (c + t[:, None] * u), axis=1).max())
 
 
-def _shapes(body: int, link: int, k: dict) -> list[tuple] | None:
-    """The link's shapes as (coal geometry, rotation (3, 3) and position (3,) in the link's
-    centre-of-mass frame, hulls in it (1 for a convex hull, else 0), points whose convex hull
-    holds it), or None when one of them has no coal counterpart."""
+def _circumscribed_ring(r: float, n: int = 32) -> np.ndarray:
+    """(n, 2) vertices of a regular n-gon whose convex hull contains the circle of radius r."""
+    a = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    return (r / np.cos(np.pi / n)) * np.c_[np.cos(a), np.sin(a)]
+
+
+def _circumscribed_sphere_points(r: float) -> np.ndarray:
+    """Points whose convex hull contains the ball of radius r (rings of circumscribed polygons
+    at the latitudes of a circumscribed polyhedron)."""
+    n = 8
+    lat = np.linspace(-np.pi / 2, np.pi / 2, n + 1)
+    rr = r / np.cos(np.pi / (2 * n)) / np.cos(np.pi / 32)
+    pts = [np.c_[_circumscribed_ring(rr * np.cos(b)), np.full(32, rr * np.sin(b))] for b in lat]
+    return np.vstack(pts)
+
+
+@dataclass(frozen=True)
+class LinkShape:
+    """One collision shape of a link as PyBullet builds it."""
+
+    geometry: object | None  # the coal geometry; None: it has none here (a capsule)
+    R: np.ndarray  # (3, 3) its orientation in the link's centre-of-mass frame
+    t: np.ndarray  # (3,) its position there
+    hull: bool  # a convex hull of mesh vertices (PyBullet gives those a margin)
+    points: np.ndarray  # (n, 3) centre-of-mass frame: points whose convex hull holds the shape
+    source: int  # which of the link's PyBullet shapes it is (a V-HACD mesh is several hulls)
+
+
+def link_shapes(body: int, link: int, k: dict, name: str) -> list[LinkShape]:
+    """The collision shapes of link ``link`` (``name``) as PyBullet reports them
+    (``getCollisionShapeData``): a mesh is the convex hull of its vertices, an ``.obj`` one hull
+    per object; boxes, spheres, cylinders and capsules as they are."""
     import coal
     import trimesh
 
     out = []
-    for sh in p.getCollisionShapeData(body, link, **k):
+    for src, sh in enumerate(p.getCollisionShapeData(body, link, **k)):
         gtype, dims, fname, lpos, lorn = sh[2], sh[3], sh[4].decode(), sh[5], sh[6]
         R, t = np.array(p.getMatrixFromQuaternion(lorn)).reshape(3, 3), np.array(lpos, dtype=float)
         if gtype == p.GEOM_MESH:
             path = Path(fname)
             parts = _obj_parts(path) if path.suffix.lower() == ".obj" else [np.asarray(trimesh.load(path, force="mesh").vertices)]
-            out += [(_hull(v * np.asarray(dims)), R, t, 1, v * np.asarray(dims)) for v in parts]
+            shapes = [(_hull(v * np.asarray(dims)), True, v * np.asarray(dims)) for v in parts]
         elif gtype == p.GEOM_BOX:
             h = np.asarray(dims, dtype=float) / 2
-            out.append((coal.Box(*map(float, dims)), R, t, 0, np.array(list(itertools.product(*[(-a, a) for a in h])))))
+            shapes = [(coal.Box(*map(float, dims)), False, np.array(list(itertools.product(*[(-a, a) for a in h]))))]
         elif gtype == p.GEOM_SPHERE:
-            r = float(dims[0])
-            out.append((coal.Sphere(r), R, t, 0, np.vstack([np.eye(3) * r, -np.eye(3) * r]) * np.sqrt(3)))
-        elif gtype == p.GEOM_CYLINDER:
+            shapes = [(coal.Sphere(float(dims[0])), False, _circumscribed_sphere_points(dims[0]))]
+        elif gtype in (p.GEOM_CYLINDER, p.GEOM_CAPSULE):
             length, r = float(dims[0]), float(dims[1])
-            ring = np.array([[x, y] for x in (-r, r) for y in (-r, r)])
-            out.append((coal.Cylinder(r, length), R, t, 0, np.vstack([np.c_[ring, np.full(4, z)] for z in (-length / 2, length / 2)])))
+            ring = _circumscribed_ring(r)
+            v = np.vstack([np.c_[ring, np.full(len(ring), z)] for z in (-length / 2, length / 2)])
+            if gtype == p.GEOM_CAPSULE:
+                v = np.vstack([v + (0.0, 0.0, z) for z in (-r, r)] + [v])  # end caps inside
+                shapes = [(None, False, v)]
+            else:
+                shapes = [(coal.Cylinder(r, length), False, v)]
         else:
-            return None
+            raise InputError(f"link {name}: unsupported collision geometry {gtype}")
+        out += [LinkShape(g, R, t, hull, v @ R.T + t, src) for g, hull, v in shapes]
     return out
 
 
 class LinkHulls:
-    """Exact shapes of the collision links ``links`` (PyBullet indices of one body), in the
-    order of the world's collision-link table; each shape also has a bounding capsule, tested
-    (compiled) before coal's distance."""
+    """Exact shapes of the collision links (:func:`link_shapes` of each, in the order of the
+    world's collision-link table); each shape also has a bounding capsule, tested (compiled)
+    before coal's distance."""
 
-    def __init__(self, body: int, links, k: dict):
+    def __init__(self, per_link: list[list[LinkShape]]):
         import coal
 
         from ..kernels import near_shape_pairs, posed_frames
 
         self._coal = coal
         self._posed_frames, self._near_shape_pairs = posed_frames, near_shape_pairs
-        per_link = [_shapes(body, int(i), k) for i in links]
-        self.modelled = np.array([s is not None for s in per_link])
+        self.modelled = np.array([all(sh.geometry is not None for sh in shapes) for shapes in per_link])
         geoms, link_of, rot, pos, hulls, ends, radii = [], [], [], [], [], [], []
         first = np.zeros(len(per_link) + 1, dtype=np.int64)
         for n, shapes in enumerate(per_link):
-            for g, R, t, h, pts in shapes or ():
-                geoms.append(g)
+            for sh in shapes if self.modelled[n] else ():
+                geoms.append(sh.geometry)
                 link_of.append(n)
-                rot.append(R)
-                pos.append(t)
-                hulls.append(h)
-                e, r = bounding_capsule(pts @ R.T + t)  # (COM frame)
+                rot.append(sh.R)
+                pos.append(sh.t)
+                hulls.append(sh.hull)
+                e, r = bounding_capsule(sh.points)
                 ends.append(e)
                 radii.append(r)
             first[n + 1] = len(geoms)
@@ -191,4 +225,4 @@ class LinkHulls:
         return True
 
 
-__all__ = ["LinkHulls", "bounding_capsule"]
+__all__ = ["LinkHulls", "LinkShape", "bounding_capsule", "link_shapes"]

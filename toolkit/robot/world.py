@@ -10,8 +10,8 @@ PyBullet's own self-collision flag:
 
 - self-collision pairs exclude links that are rigidly connected (fixed joints) or adjacent (one
   movable joint apart), and pairs that already touch at the zero configuration (by construction);
-  a bounding-sphere test in numpy, then a bounding-capsule test (compiled,
-  :func:`toolkit.kernels.capsules_near`: an arm's long links are near everything by their
+  a bounding-sphere test, then a bounding-capsule test (compiled,
+  :func:`toolkit.kernels.screen_links`: an arm's long links are near everything by their
   spheres), leave only the pairs that can be within the margin for the exact query.  Pairs inside one hand (adapter included), and links two movable joints apart, are checked without
   the margin (they work 1-2 cm apart by design); every other pair with it;
 - the object is a static concave triangle mesh (exact surface).  A link entirely inside a closed
@@ -52,7 +52,7 @@ from ..errors import InputError, ToolkitError
 from ..mesh import InteriorGrid, SignedDistance, convex_decomposition
 from ..tolerances import ALLOWED_DEPTH_M, CERTIFY_EPS_M, SPHERE_SLACK_M, TOUCH_TOL_M
 from .description import DESCRIPTION_FILE, SIDES, load_support
-from .hulls import LinkHulls, bounding_capsule
+from .hulls import LinkHulls, bounding_capsule, link_shapes
 from .urdf import USED_FINGERS, RobotModel, load_robot_model, resolved_urdf
 
 OBJECT = "object"
@@ -87,22 +87,6 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
         ],
         -2,
     )
-
-
-def _circumscribed_ring(r: float, n: int = 32) -> np.ndarray:
-    """(n, 2) vertices of a regular n-gon whose convex hull contains the circle of radius r."""
-    a = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
-    return (r / np.cos(np.pi / n)) * np.c_[np.cos(a), np.sin(a)]
-
-
-def _circumscribed_sphere_points(r: float) -> np.ndarray:
-    """Points whose convex hull contains the ball of radius r (rings of circumscribed polygons
-    at the latitudes of a circumscribed polyhedron)."""
-    n = 8
-    lat = np.linspace(-np.pi / 2, np.pi / 2, n + 1)
-    rr = r / np.cos(np.pi / (2 * n)) / np.cos(np.pi / 32)
-    pts = [np.c_[_circumscribed_ring(rr * np.cos(b)), np.full(32, rr * np.sin(b))] for b in lat]
-    return np.vstack(pts)
 
 
 class World:
@@ -258,46 +242,25 @@ class World:
         return None
 
     def _prepare_collision_links(self) -> None:
-        """Collision links, each with a bounding sphere and an interior probe point (COM frame)."""
-        import trimesh
-
+        """Collision links, each with its shapes (:func:`~toolkit.robot.hulls.link_shapes`), a
+        bounding sphere and capsule, and an interior probe point (COM frame)."""
         k = self._k
-        links, centres, radii, probes, caps, cap_r = [], [], [], [], [], []
+        links, shapes, centres, radii, probes, caps, cap_r = [], [], [], [], [], [], []
         for i in range(p.getNumJoints(self.robot, **k)):
-            shapes = p.getCollisionShapeData(self.robot, i, **k)
-            if not shapes:
+            sh = link_shapes(self.robot, i, k, self._link_name[i])
+            if not sh:
                 continue
-            pts, probe_pts = [], []
-            for sh in shapes:
-                gtype, dims, fname, lpos, lorn = sh[2], sh[3], sh[4], sh[5], sh[6]
-                if gtype == p.GEOM_MESH:
-                    v = np.asarray(trimesh.load(fname.decode(), force="mesh").vertices) * np.asarray(dims)
-                elif gtype == p.GEOM_BOX:
-                    h = np.asarray(dims) / 2
-                    v = np.array(list(itertools.product(*[(-a, a) for a in h])))
-                elif gtype == p.GEOM_SPHERE:
-                    v = _circumscribed_sphere_points(dims[0])
-                elif gtype in (p.GEOM_CYLINDER, p.GEOM_CAPSULE):
-                    length, r = dims[0], dims[1]
-                    ring = _circumscribed_ring(r)
-                    v = np.vstack([np.c_[ring, np.full(len(ring), z)] for z in (-length / 2, length / 2)])
-                    if gtype == p.GEOM_CAPSULE:
-                        v = np.vstack([v + (0.0, 0.0, z) for z in (-r, r)] + [v])  # end caps inside
-                else:
-                    raise InputError(f"link {self._link_name[i]}: unsupported collision geometry {gtype}")
-                rot = np.array(p.getMatrixFromQuaternion(lorn)).reshape(3, 3)
-                v = v @ rot.T + np.asarray(lpos)
-                pts.append(v)
-                probe_pts.append(v.mean(0))
-            allp = np.vstack(pts)
+            allp = np.vstack([s.points for s in sh])
             c = 0.5 * (allp.min(0) + allp.max(0))
             links.append(i)
+            shapes.append(sh)
             centres.append(c)
             radii.append(np.linalg.norm(allp - c, axis=1).max())
             ends, r = bounding_capsule(allp)
             caps.append(ends)
             cap_r.append(r)
-            probes.append(probe_pts[0])
+            probes.append(np.vstack([s.points for s in sh if s.source == 0]).mean(0))
+        self._link_shapes = shapes
         self._col_links = np.array(links)
         self._col_link_list = [int(i) for i in links]
         self._col_centre = np.array(centres)
@@ -315,7 +278,7 @@ class World:
         from ..kernels import link_states
 
         body, k = self._body, self._k
-        self._hulls = LinkHulls(body, self._col_links, k)
+        self._hulls = LinkHulls(self._link_shapes)
         n = p.getNumJoints(body, **k)
         parent = np.empty(n, dtype=np.int64)
         frame, axis, inertial = np.zeros((n, 7)), np.zeros((n, 3)), np.zeros((n, 7))
