@@ -228,16 +228,9 @@ def link_states(q, joint_link, parent, frame, axis, inertial, base, out):
 
 
 @njit(cache=True, nogil=True)
-def _posed(states, local, n, e, out):
-    """Point ``local[n, e]`` (COM frame of link n) in the world, into ``out`` (3,): the link's
-    COM position ``states[n, :3]`` and quaternion ``states[n, 3:7]`` (x, y, z, w)."""
-    _posed_at(states, n, local[n, e], out)
-
-
-@njit(cache=True, nogil=True)
 def posed_points(states, local):
     """(m, 3): point ``local[n]`` (centre-of-mass frame of link n) in the world, each link
-    posed by ``states`` (m, 7) as :func:`_posed` reads them."""
+    posed by ``states`` (m, 7) as :func:`_posed_at` reads them."""
     m = states.shape[0]
     out = np.empty((m, 3))
     for n in range(m):
@@ -271,13 +264,7 @@ def screen_links(states, centre_local, radius, ends, cap_radius, sup_c, sup_h, s
                 g = max(g, abs(c[n, k] - sup_c[k]) - sup_h[k])
             if g - radius[n] >= sup_lim:
                 continue
-            _posed_at(states, n, ends[n, 0], a)
-            _posed_at(states, n, ends[n, 1], b)
-            g = -np.inf
-            for k in range(3):
-                lo, hi = min(a[k], b[k]), max(a[k], b[k])
-                g = max(g, sup_c[k] - sup_h[k] - hi, lo - sup_c[k] - sup_h[k])
-            if g - cap_radius[n] < sup_lim:
+            if _capsule_box_gap(states, n, ends[n], cap_radius[n], sup_c, sup_h, a, b) < sup_lim:
                 sup[ns] = n
                 ns += 1
     obj = np.empty(m, dtype=np.int64)
@@ -356,14 +343,22 @@ def capsules_box_gap(states, ends, radii, centre, half):
     out = np.empty(m)
     a, b = np.empty(3), np.empty(3)
     for n in range(m):
-        _posed(states, ends, n, 0, a)
-        _posed(states, ends, n, 1, b)
-        g = -np.inf
-        for k in range(3):
-            lo, hi = min(a[k], b[k]), max(a[k], b[k])
-            g = max(g, centre[k] - half[k] - hi, lo - centre[k] - half[k])
-        out[n] = g - radii[n]
+        out[n] = _capsule_box_gap(states, n, ends[n], radii[n], centre, half, a, b)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _capsule_box_gap(states, n, ends, radius, centre, half, a, b):
+    """The largest per-axis gap between link n's capsule (``ends`` (2, 3) in its COM frame,
+    ``radius``) and the world-aligned box ``centre``, ``half``, less the radius: a lower bound
+    of their distance (``a``, ``b``: (3,) scratch)."""
+    _posed_at(states, n, ends[0], a)
+    _posed_at(states, n, ends[1], b)
+    g = -np.inf
+    for k in range(3):
+        lo, hi = min(a[k], b[k]), max(a[k], b[k])
+        g = max(g, centre[k] - half[k] - hi, lo - centre[k] - half[k])
+    return g - radius
 
 
 @njit(cache=True, nogil=True)
@@ -404,7 +399,7 @@ def _posed_at(states, n, v, out):
 def posed_frames(states, link_of, R, t, which):
     """(k, 3, 3) rotations and (k, 3) positions in the world of the frames ``which`` (k,),
     frame s given in the centre-of-mass frame of link ``link_of[s]`` by ``R[s]``, ``t[s]``, the
-    links posed by ``states`` as :func:`_posed` reads them."""
+    links posed by ``states`` as :func:`_posed_at` reads them."""
     k = which.shape[0]
     out_R = np.empty((k, 3, 3))
     out_t = np.empty((k, 3))
@@ -459,25 +454,7 @@ def _segment_distance(p1, q1, p2, q2):
     return np.sqrt(d @ d)
 
 
-@njit(cache=True, nogil=True)
-def capsules_near(states, ends, radii, pa, pb, limit):
-    """(k,) bool: for each pair k of links ``pa[k]``, ``pb[k]``, whether their capsules (the
-    segment ``ends[n]`` (2, 3), COM frame, swept by ``radii[n]``) are closer than ``limit[k]``,
-    the links posed by ``states`` (m, 7) as :func:`_posed` reads them."""
-    k = pa.shape[0]
-    out = np.empty(k, dtype=np.bool_)
-    a0, a1, b0, b1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-    for n in range(k):
-        i, j = pa[n], pb[n]
-        _posed(states, ends, i, 0, a0)
-        _posed(states, ends, i, 1, a1)
-        _posed(states, ends, j, 0, b0)
-        _posed(states, ends, j, 1, b1)
-        out[n] = _segment_distance(a0, a1, b0, b1) - radii[i] - radii[j] < limit[n]
-    return out
-
-
 __all__ = [
-    "capsules_box_gap", "capsules_near", "clearance_rows", "deepest_violation", "link_states", "near_shape_pairs",
+    "capsules_box_gap", "clearance_rows", "deepest_violation", "link_states", "near_shape_pairs",
     "posed_frames", "posed_points", "screen_links", "sdf_lower_bound", "sdf_query",
 ]
