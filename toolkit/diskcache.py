@@ -3,10 +3,11 @@ object's convex decomposition and distance grid, the hand's fingertip database).
 
 Entries live under ``$XDG_CACHE_HOME/bimanual-grasp-toolkit/<kind>/`` (default ``~/.cache``),
 one ``.npz`` per key, or a folder of ``.npy`` files read memory-mapped (:func:`write_mapped`,
-:func:`read_mapped`: for large entries of which a query reads a few rows).  A key is a hash of everything the entry depends on, including
-:data:`FORMAT` and the builder's own parameters, so a changed input or builder is a new key,
-never a stale hit.  Writes go to a temporary file renamed into place (two processes that
-build the same entry both write a whole file).  The cache is an optimisation: a directory
+:func:`read_mapped`: for large entries of which a query reads a few rows).  A key is a hash
+of everything the entry depends on, including :data:`FORMAT` and the builder's own
+parameters, so a changed input or builder is a new key, never a stale hit.  Writes go to a
+temporary file renamed into place (two processes that build the same entry both write a
+whole file).  The cache is an optimisation: a directory
 that cannot be written, or an entry that cannot be read, means the entry is built again.
 """
 
