@@ -393,11 +393,15 @@ class World:
 
     def set_q(self, q) -> None:
         """Reset every movable joint to ``q``: (n,) rad in ``model.joint_names`` order."""
+        self._take_q(q, "set_q", lazy=False)
+
+    def _take_q(self, q, caller: str, lazy: bool) -> None:
+        """Check ``q`` and make it the current configuration (:meth:`_set_q_raw`)."""
         q = np.asarray(q, dtype=float)
         if q.shape != (self.model.n,):
-            raise InputError(f"set_q: expected {self.model.n} joint values, got shape {q.shape}")
+            raise InputError(f"{caller}: expected {self.model.n} joint values, got shape {q.shape}")
         self._open()
-        self._set_q_raw(q)
+        self._set_q_raw(q, lazy=lazy)
         self._q = q.copy()
 
     @property
@@ -700,12 +704,7 @@ class World:
         answer, without PyBullet's mesh queries for a robot far from the object, and the self
         pairs that the links' exact shapes keep apart (:class:`~toolkit.robot.hulls.LinkHulls`)
         without writing ``q`` into PyBullet: it is written when an exact query needs it."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (self.model.n,):
-            raise InputError(f"in_collision: expected {self.model.n} joint values, got shape {q.shape}")
-        self._open()
-        self._set_q_raw(q, lazy=True)
-        self._q = q.copy()
+        self._take_q(q, "in_collision", lazy=True)
         allowed = tuple(allowed_object_links)
         margin = float(margin)
         table = margin if support_margin is None else float(support_margin)
