@@ -81,6 +81,28 @@ def test_holding_margin_is_what_the_friction_and_the_torque_allow():
     assert doc["worst_direction"] in ([1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0])
 
 
+def test_contact_bound_is_the_margin_with_capped_normal_forces():
+    """Without a hand configuration each fingertip presses at most its cap: with 7 N everywhere
+    the bound is the margin of fingers that give 7 N (the same programs); larger caps never
+    resist less; with thresholds it stops at the first direction that fails them."""
+    from toolkit.robot.grip import contact_holding_bound, holding_margin
+
+    pts, inward, jac = _opposed_grasp()
+    h = holding_margin(pts, inward, np.zeros(3), 1.0, 0.4, jac, 0.7, 1.0)
+    b = contact_holding_bound(pts, inward, np.zeros(3), 1.0, 0.4, np.full(6, 7.0), 1.0, 0.7)
+    assert b.per_direction == pytest.approx(h.per_direction, rel=1e-6) and b.worst_direction == h.worst_direction
+    strong = contact_holding_bound(pts, inward, np.zeros(3), 1.0, 0.4, np.array([14.0, 7, 7] * 2), 1.0, 0.7)
+    assert all(strong.per_direction[d] >= b.per_direction[d] - 1e-9 for d in b.per_direction)
+    assert strong.per_direction["-z"] == pytest.approx(0.4 * (2 * 14 + 4 * 7) / 9.81 - 1, rel=1e-6)
+    passing = contact_holding_bound(pts, inward, np.zeros(3), 1.0, 0.4, np.full(6, 7.0), 1.0, 0.7, need=(1.0, 0.5))
+    assert passing.passes(1.0, 0.5) and passing.per_direction == pytest.approx(b.per_direction, rel=1e-9)
+    # 1.71 weights carried, 2 asked: the other directions are not tried
+    short = contact_holding_bound(pts, inward, np.zeros(3), 1.0, 0.4, np.full(6, 7.0), 1.0, 0.7, need=(2.0, 0.5))
+    assert not short.passes(2.0, 0.5) and list(short.per_direction) == ["-z"] and short.margin == b.per_direction["-z"]
+    too_heavy = contact_holding_bound(pts, inward, np.zeros(3), 2.0, 0.4, np.full(6, 7.0), 1.0, 0.7, need=(1.0, 0.5))
+    assert list(too_heavy.per_direction) == ["-z"] and too_heavy.margin < 0
+
+
 def test_balanced_forces_carry_the_weight_inside_the_cones():
     # six contacts around the equator of a unit-ish sphere, weight 5 N
     ang = np.linspace(0.0, 2 * np.pi, 7)[:-1]
@@ -420,6 +442,60 @@ def test_holding_screen_refuses_grips_the_fingers_cannot_carry(planned):
         assert not off.skip_unheld(cand)
         no_exec = _query(heavy_obj, pipe, stages[:3], session)
         assert not no_exec.skip_unheld(cand)
+
+
+def test_the_contact_bound_refuses_pairs_no_fingertips_could_hold_before_ik(planned):
+    """A 40 kg rugby ball: its force-closure pair is refused before IK (a note says why and how
+    many); the ball's own mass passes; there is no pre-screen without the holding screen, with
+    contact_screen_levers_m null, or with execute_unholdable (whose refusals may be executed)."""
+    import dataclasses
+
+    from toolkit.pipeline import resolve_pipeline
+    from toolkit.stages import Session
+
+    obj, res = planned
+    heavy_obj = dataclasses.replace(obj, mass_kg=40.0)
+    stages = ("contacts", "ik", "plan", "execute")
+    screen = {"contact_screen_levers_m": [0.07, 0.035]}
+    pipe = resolve_pipeline({"search": screen})
+    with Session() as session:
+        light = _query(obj, pipe, stages, session)
+        assert not light.refuse_before_ik(res.grasp) and "holding_bound" not in light.result.notes
+        # the bound is looser than the margin at the IK solution
+        h = session.holding_margin(np.array(res.ik["q"]), 0.4, light.hold.limit_nm, light.hold.req.min_normal_n)
+        b = light.hold.bound(res.grasp, session, pipe.search.contact_screen_levers_m).margin
+        assert b.passes(1.0, 0.5) and b.per_direction["-z"] >= h.per_direction["-z"]
+        heavy = _query(heavy_obj, pipe, stages, session)
+        heavy.ik.run = lambda cand, s: pytest.fail("IK of a pair the bound refuses")
+        assert heavy.refuse_before_ik(res.grasp) and not heavy.try_candidate(res.grasp)
+        note = heavy.result.notes["holding_bound"]
+        assert note.startswith("2 force-closure pair(s) refused before IK") and "on top of the weight" in note
+        assert heavy.counts["ik_calls"] == 0
+        for off in (resolve_pipeline(),  # off by default
+                    resolve_pipeline({"search": {**screen, "execute_unholdable": True}}),
+                    resolve_pipeline({"search": {**screen, "screen_holding": False}})):
+            assert not _query(heavy_obj, off, stages, session).refuse_before_ik(res.grasp)
+        assert not _query(heavy_obj, pipe, stages[:3], session).refuse_before_ik(res.grasp)
+
+
+
+def test_pairs_refused_before_ik_have_their_own_budget(planned):
+    """A 40 kg rugby ball: every pair is refused before IK; they do not use up max_candidates,
+    max_refused_pairs ends each pass of the search; the query failed at execution, with no IK
+    call and nothing executed."""
+    import dataclasses
+
+    from toolkit.pipeline import resolve_pipeline
+    from toolkit.query import run_query
+
+    obj, res = planned
+    heavy = dataclasses.replace(obj, mass_kg=40.0)
+    screen = {"contact_screen_levers_m": [0.07, 0.035], "max_candidates": 1, "max_refused_pairs": 2}
+    out = run_query(heavy, resolve_pipeline({"search": screen}), seed=res.seed, stages="execute")
+    assert out.failed_stage == "execution" and out.execution is None and out.counts["ik_calls"] == 0
+    assert out.holding is None and out.grasp is not None
+    n = int(out.notes["holding_bound"].split()[0])
+    assert 2 < n <= 2 * 3  # more than one candidate's worth, at most 2 in each of the sampler's passes
 
 
 def test_rank_holdable_plans_the_solutions_that_passed_by_margin(planned):

@@ -10,7 +10,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, ValidationError
 
 from .errors import ConfigError
 from .objects import CloudConfig
@@ -29,7 +29,9 @@ class SearchConfig(BaseModel):
     max_pairs_per_axis: int = Field(200_000, ge=1, description="most triplet pairs tested per approach axis")
     max_hulls_per_axis: int = Field(400, ge=1, description="most exact Q1 hulls built per approach axis")
     time_budget_s: float = Field(60.0, gt=0, description="wall-clock safety net for the whole query")
-    max_candidates: int = Field(50, ge=1, description="most accepted grasps handed to IK/planning")
+    max_candidates: int = Field(
+        50, ge=1, description="most accepted grasps handed to IK/planning (not counting pairs the holding bound "
+        "refuses before IK)")
     order: Literal["pairing", "best_bound"] = Field(
         "pairing",
         description="within a block of ~4000 pairs: the pairing's order (paper), or the highest Q1 bound first",
@@ -58,6 +60,18 @@ class SearchConfig(BaseModel):
     rank_holdable: int = Field(
         3, ge=1, le=20, description="with stage execute: collect this many IK solutions that pass the holding screen, "
         "then plan and execute them by margin, largest first (1: the first that passes)",
+    )
+    # A fingertip's normal force is the finger torque over its lever: [0.07, 0.035] refused no
+    # pair whose IK solution passed the screen on generated shapes (README). Off by default:
+    # it saves IK calls, not time, and the search then reaches fewer holdable grasps.
+    contact_screen_levers_m: tuple[PositiveFloat, PositiveFloat] | None = Field(
+        None, description="with screen_holding: before IK, refuse a force-closure pair whose contacts fail the "
+        "holding thresholds even with each index and middle fingertip pressing the finger torque over the first "
+        "lever (m) and each thumb over the second (e.g. [0.07, 0.035]; null: no pre-screen; larger levers refuse more)",
+    )
+    max_refused_pairs: int = Field(
+        100, ge=1, description="most force-closure pairs the holding bound refuses before IK in one pass of the "
+        "search; then the pass ends as when max_candidates were handed on",
     )
     screen_max_skips: int = Field(
         5, ge=0, description="with execute_unholdable: after this many refused solutions the screen is off (the next "

@@ -95,6 +95,7 @@ class _Query:
         self.ik = self.plan = self.execute = self.hold = self.margins = None
         self.stop = False  # a grasp was executed: its verdict ends the query
         self.unheld = 0  # IK solutions the holding screen refused
+        self.refused_pairs = 0  # force-closure pairs its contact bound refused before IK
         self.plans_tried = 0
         self.fallbacks: list = []  # (-margin, order, candidate) of each refused solution
         self.ranked: list = []  # (-margin, order, candidate, axis, trace) of solutions that passed, to rank
@@ -159,8 +160,14 @@ class _Query:
         sc = self.sc
         deadline = self.t_start + self.search_cfg.time_budget_s
         max_candidates = self.search_cfg.max_candidates
+        max_refused = self.search_cfg.max_refused_pairs
         for i_pass, sampler in enumerate(self.contacts.passes):
             n_candidates = 0  # each pass has the candidate budget
+            refused0 = self.refused_pairs
+
+            def used_up() -> bool:
+                return n_candidates >= max_candidates or self.refused_pairs - refused0 >= max_refused
+
             if i_pass and robot:
                 self.exclusion.new_pass()
             for axis in ap.axes:
@@ -188,12 +195,13 @@ class _Query:
                         self.report(grasp, axis, trace)
                     if not robot:
                         break
+                    refused = self.refused_pairs
                     ok = self.try_candidate(grasp, axis, trace)
-                    n_candidates += 1
+                    n_candidates += self.refused_pairs == refused  # a pair refused before IK was not handed on
                     if ok or self.stop:  # report the grasp that was executed, held or not
                         self.report(grasp, axis, trace)
                         break
-                    if n_candidates >= max_candidates or self.enough:
+                    if used_up() or self.enough:
                         break
                 timings.triplets += (trip["right"].elapsed_s + trip["left"].elapsed_s) * 1e3
                 timings.grasp_search += (sc.search_s - s_before) * 1e3
@@ -202,7 +210,7 @@ class _Query:
                 counts["triplets_left"] += nl
                 if nr and nl:
                     self.passed("triplets")
-                if self.done() or self.enough or n_candidates >= max_candidates or time.perf_counter() > deadline:
+                if self.done() or self.enough or used_up() or time.perf_counter() > deadline:
                     break
             if self.done() or self.enough or time.perf_counter() > deadline:
                 break
@@ -224,8 +232,8 @@ class _Query:
         res.counts = self.counts
         res.success = self.deepest >= self.goal
         res.failed_stage = None if res.success else FAIL_ORDER[min(self.deepest + 1, len(FAIL_ORDER) - 1)]
-        if not res.success and self.unheld and not self.plans_tried and res.execution is None:
-            res.failed_stage = "execution"  # IK solutions were found; none would hold, none was executed
+        if not res.success and (self.unheld or self.refused_pairs) and not self.plans_tried and res.execution is None:
+            res.failed_stage = "execution"  # grasps were found; none would hold, none was executed
 
     # ------------------------------------------------------------------ Algorithm 3
     def try_candidate(self, grasp, axis=None, trace=None) -> bool:
@@ -234,6 +242,8 @@ class _Query:
         from .stages.outcome import Candidate
 
         res, timings = self.result, self.result.timings
+        if self.refuse_before_ik(grasp):
+            return False
         t = time.perf_counter()
         out = self.ik.run(Candidate(grasp), self.session)
         timings.ik += (time.perf_counter() - t) * 1e3
@@ -354,6 +364,21 @@ class _Query:
         if out.ok:
             self.passed("execution")
         return out.ok
+
+    def refuse_before_ik(self, grasp) -> bool:
+        """True (skip the pair) when the holding screen's contact bound refuses it: not even the
+        strongest fingertips could hold it (``search.contact_screen_levers_m``).  Not with
+        ``search.execute_unholdable``, whose refused solutions may be executed."""
+        cfg = self.search_cfg
+        levers = cfg.contact_screen_levers_m
+        if self.hold is None or levers is None or cfg.execute_unholdable:
+            return False
+        out = self.hold.bound(grasp, self.session, levers)
+        if out.ok:
+            return False
+        self.refused_pairs += 1
+        self.result.notes["holding_bound"] = f"{self.refused_pairs} force-closure pair(s) refused before IK, the last: {out.reason}"
+        return True
 
     def skip_unheld(self, cand) -> bool:
         """True (skip this candidate) when the holding screen refuses its IK solution.  With

@@ -360,27 +360,51 @@ def holding_margin(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass
     balance the weight plus beta weights along d at the centre of mass (one linear program per
     direction; beta in [MARGIN_FLOOR, MARGIN_CEILING], the floor when none balances).  When the
     weight alone is too much (``-z`` below 0) the margin is that shortfall, along ``-z``."""
-    from scipy.optimize import linprog
-
     k = len(points)
-    weight = mass_kg * GRAVITY_M_S2
-    n = k * edges
     E, W, N = _cone_program(points, inward, com, mu, edges)
-    # variables [lambda (n), beta]; forces E lambda + beta * weight * d = weight * z (no net torque)
-    A_eq = np.zeros((6, n + 1))
-    A_eq[:, :n] = W
-    b_eq = np.array([0.0, 0.0, weight, 0.0, 0.0, 0.0])
-    rows = [np.append(row, 0.0) for row in N]  # normal component >= min_normal_n
-    b_ub = [-min_normal_n] * k
+    rows = []
     for i, J in enumerate(jacobians):  # every finger joint within the limit, both signs
         T = J.T @ E[:, i * edges:(i + 1) * edges]
         for sign in (1.0, -1.0):
             for j in range(T.shape[0]):
-                row = np.zeros(n + 1)
+                row = np.zeros(k * edges)
                 row[i * edges:(i + 1) * edges] = sign * T[j]
                 rows.append(row)
-                b_ub.append(torque_limit_nm)
-    A_ub, b_ub = np.array(rows), np.array(b_ub)
+    return _margins(W, N, mass_kg, min_normal_n, np.array(rows), np.full(len(rows), float(torque_limit_nm)),
+                    float(torque_limit_nm))
+
+
+def contact_holding_bound(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass_kg: float, mu: float,
+                          normal_cap_n: np.ndarray, min_normal_n: float, torque_limit_nm: float,
+                          need: tuple[float, float] | None = None, edges: int = 8) -> HoldingMargin:
+    """:func:`holding_margin` without a hand configuration: each contact's normal force at most
+    ``normal_cap_n[i]`` (N) instead of the finger joints' torque limit, so that it bounds the
+    margin at any IK solution whose fingertips cannot press harder than that.  ``need``:
+    (gravity, disturbance) thresholds; the programs stop at the first direction that fails
+    them (the margin is then that direction's).  ``torque_limit_nm`` is only reported."""
+    k = len(points)
+    E, W, N = _cone_program(points, inward, com, mu, edges)
+    return _margins(W, N, mass_kg, min_normal_n, -N, np.asarray(normal_cap_n, dtype=float).reshape(k),
+                    float(torque_limit_nm), need)
+
+
+def _margins(W: np.ndarray, N: np.ndarray, mass_kg: float, min_normal_n: float, A_lim: np.ndarray,
+             b_lim: np.ndarray, torque_limit_nm: float, need: tuple[float, float] | None = None) -> HoldingMargin:
+    """The per-direction programs of :func:`holding_margin` over the cone-edge weights of
+    :func:`_cone_program` (``W``, ``N``), with the limits ``A_lim lambda <= b_lim``."""
+    from scipy.optimize import linprog
+
+    k, n = N.shape
+    weight = mass_kg * GRAVITY_M_S2
+    # variables [lambda (n), beta]; forces E lambda + beta * weight * d = weight * z (no net torque)
+    A_eq = np.zeros((6, n + 1))
+    A_eq[:, :n] = W
+    b_eq = np.array([0.0, 0.0, weight, 0.0, 0.0, 0.0])
+    A_ub = np.zeros((k + len(A_lim), n + 1))
+    A_ub[:k, :n] = N  # normal component >= min_normal_n
+    if len(A_lim):
+        A_ub[k:, :n] = A_lim
+    b_ub = np.concatenate([np.full(k, -float(min_normal_n)), b_lim])
     c = np.zeros(n + 1)
     c[-1] = -1.0
     bounds = [(0, None)] * n + [(MARGIN_FLOOR, MARGIN_CEILING)]
@@ -391,10 +415,12 @@ def holding_margin(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass
         res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
         per[name] = float(res.x[-1]) if res.status == 0 else MARGIN_FLOOR
         if per["-z"] < 0:
-            return HoldingMargin(per["-z"], "-z", per, float(torque_limit_nm), float(min_normal_n))
+            return HoldingMargin(per["-z"], "-z", per, torque_limit_nm, float(min_normal_n))
+        if need is not None and (1.0 + per["-z"] < need[0] or per[name] < need[1]):
+            return HoldingMargin(per[name], name, per, torque_limit_nm, float(min_normal_n))
     per = {name: per[name] for name, _ in AXIS_DIRECTIONS}
     worst = min(per, key=per.get)
-    return HoldingMargin(per[worst], worst, per, float(torque_limit_nm), float(min_normal_n))
+    return HoldingMargin(per[worst], worst, per, torque_limit_nm, float(min_normal_n))
 
 
 def grasp_holding_margin(robot: RobotJoints, q: np.ndarray, mesh, mass_kg: float, mu: float, torque_limit_nm: float,

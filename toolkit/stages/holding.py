@@ -8,9 +8,17 @@ the controller's finger torque.  The solution passes when it carries the metric'
 ``gravity_threshold`` weights and resists its ``disturbance_threshold`` along every axis
 (:func:`~toolkit.contacts.metric.holding_requirement`).  What happens to a refused solution
 (never executed, or kept for later) is the query's decision (:func:`toolkit.query.run_query`).
+
+Before IK, :meth:`HoldingScreen.bound` asks the same of the force-closure pair alone
+(:func:`~toolkit.robot.grip.contact_holding_bound`): no hand configuration is known yet, so each
+fingertip may press up to the finger torque over a lever (``search.contact_screen_levers_m``:
+the index and middle fingers', the thumbs').  A pair that fails even then is not worth an IK
+call.
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 from ..failures import Failure
 from .outcome import Candidate, HoldOutcome
@@ -36,6 +44,27 @@ class HoldingScreen:
 
     def margin(self, q, session: Session):
         return session.holding_margin(q, self.mu, self.limit_nm, self.req.min_normal_n)
+
+    def bound(self, grasp, session: Session, levers_m: tuple[float, float]) -> HoldOutcome:
+        """The holding margin of ``grasp``'s contacts with each normal force at most the finger
+        torque over ``levers_m`` (index and middle, thumb), the object's face normals at the
+        contacts: refused when even that fails the thresholds."""
+        from ..robot.description import FINGERS
+        from ..robot.grip import contact_holding_bound, inward_normals, mesh_com
+
+        mesh, r = session.world.object_mesh, self.req
+        inward = inward_normals(mesh, grasp.points, -np.asarray(grasp.normals))
+        levers = np.array([levers_m[1] if f == "thumb" else levers_m[0] for f in FINGERS] * 2)
+        h = contact_holding_bound(grasp.points, inward, mesh_com(mesh), session.obj.mass_kg, self.mu,
+                                  self.limit_nm / levers, r.min_normal_n, self.limit_nm,
+                                  need=(r.gravity_threshold, r.disturbance_threshold))
+        if h.passes(r.gravity_threshold, r.disturbance_threshold):
+            return HoldOutcome(margin=h)
+        return HoldOutcome(failure=Failure.CANNOT_CARRY, margin=h, reason=(
+            f"even with every fingertip pressing up to {self.limit_nm / levers.max():.0f}-"
+            f"{self.limit_nm / levers.min():.0f} N the contacts resist {h.margin:.2f} weights along "
+            f"{h.worst_direction} on top of the weight (need {r.disturbance_threshold:g}, gravity "
+            f"{r.gravity_threshold:g})"))
 
     def run(self, candidate: Candidate, session: Session) -> HoldOutcome:
         h = self.margin(candidate.ik.q, session)
