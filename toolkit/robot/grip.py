@@ -360,17 +360,15 @@ def holding_margin(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass
     balance the weight plus beta weights along d at the centre of mass (one linear program per
     direction; beta in [MARGIN_FLOOR, MARGIN_CEILING], the floor when none balances).  When the
     weight alone is too much (``-z`` below 0) the margin is that shortfall, along ``-z``."""
-    k = len(points)
     E, W, N = _cone_program(points, inward, com, mu, edges)
-    rows = []
+    blocks = []
     for i, J in enumerate(jacobians):  # every finger joint within the limit, both signs
         T = J.T @ E[:, i * edges:(i + 1) * edges]
-        for sign in (1.0, -1.0):
-            for j in range(T.shape[0]):
-                row = np.zeros(k * edges)
-                row[i * edges:(i + 1) * edges] = sign * T[j]
-                rows.append(row)
-    return _margins(W, N, mass_kg, min_normal_n, np.array(rows), np.full(len(rows), float(torque_limit_nm)),
+        block = np.zeros((2 * len(T), E.shape[1]))
+        block[:, i * edges:(i + 1) * edges] = np.vstack([T, -T])
+        blocks.append(block)
+    A_lim = np.vstack(blocks) if blocks else np.zeros((0, E.shape[1]))
+    return _margins(W, N, mass_kg, min_normal_n, A_lim, np.full(len(A_lim), float(torque_limit_nm)),
                     float(torque_limit_nm))
 
 
@@ -396,14 +394,13 @@ def _margins(W: np.ndarray, N: np.ndarray, mass_kg: float, min_normal_n: float, 
 
     k, n = N.shape
     weight = mass_kg * GRAVITY_M_S2
-    # variables [lambda (n), beta]; forces E lambda + beta * weight * d = weight * z (no net torque)
+    # variables [lambda (n), beta]: wrench W lambda + beta * weight * d = weight * z (no net torque)
     A_eq = np.zeros((6, n + 1))
     A_eq[:, :n] = W
     b_eq = np.array([0.0, 0.0, weight, 0.0, 0.0, 0.0])
     A_ub = np.zeros((k + len(A_lim), n + 1))
     A_ub[:k, :n] = N  # normal component >= min_normal_n
-    if len(A_lim):
-        A_ub[k:, :n] = A_lim
+    A_ub[k:, :n] = A_lim
     b_ub = np.concatenate([np.full(k, -float(min_normal_n)), b_lim])
     c = np.zeros(n + 1)
     c[-1] = -1.0
