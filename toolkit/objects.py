@@ -87,6 +87,9 @@ def _load_mesh_file(path: Path):
         raise InputError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
         return None
+    # as the catalog's: an STL's faces share no vertices until merged, and then have no edges
+    # in common (no watertight volume, no creases)
+    m.merge_vertices(merge_tex=True, merge_norm=True)
     return m
 
 
