@@ -15,7 +15,7 @@ trials: 30
 seed: 0
 stages: plan
 pipeline:
-  cloud:    {name: surface, points: 20000}
+  cloud:    {name: surface, points: 20000, normals: fit}   # the paper's normals: a plane fit over the cloud
   approach: {name: closest_to_v}
   slicer:   {name: planar, step_m: 0.01, thickness_m: 0.004}
   sampler:  {name: random, nmax: 200, min_quality: 0.5}

@@ -109,6 +109,9 @@ def test_bad_arguments(args, needles):
         ("pipeline:\n  samplr: {name: random}\n", ["samplr", "allowed"]),
         ("pipeline: [1, 2\n", ["not valid YAML"]),
         ("pipelines: {}\n", ["pipelines"]),
+        ("pipeline:\n  cloud: {crease_radius_m: -1}\n", ["cloud.crease_radius_m", "greater than or equal to 0"]),
+        ("pipeline:\n  cloud: {crease_angle_deg: 0}\n", ["cloud.crease_angle_deg"]),
+        ("pipeline:\n  cloud: {crease_radius_m: 0.3, crease_angle_deg: 1}\n", ["crease_radius_m: 0 searches them all"]),
     ],
 )
 def test_bad_config_files(tmp_path, content, needles):

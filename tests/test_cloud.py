@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.cloud import check_points, estimate_normals, mirror_complete
+from toolkit.cloud import check_points, estimate_normals, mirror_complete, near_mesh_creases
 from toolkit.errors import CloudError
 
 
@@ -68,8 +68,8 @@ def test_check_points_rejects(pts, needle):
 
 
 def test_mesh_samples_can_take_their_face_normals_without_open3d(tmp_path):
-    """cloud normals 'face': every sample of a box carries its face's normal exactly (one of the
-    six axis directions), and open3d is not imported; the default 'fit' is the plane fit."""
+    """cloud normals 'face' (the default): every sample of a box carries its face's normal
+    exactly (one of the six axis directions), and open3d is not imported; 'fit' is the plane fit."""
     import subprocess
     import sys
 
@@ -85,9 +85,81 @@ def test_mesh_samples_can_take_their_face_normals_without_open3d(tmp_path):
         "axes = np.vstack([np.eye(3), -np.eye(3)])\n"
         "assert np.allclose(np.abs(n @ axes.T).max(axis=1), 1.0, atol=1e-12), 'a normal off its face'\n"
         "assert 'open3d' not in sys.modules, 'open3d was imported'\n"
-        "pts, n, _ = make_cloud(obj, CloudConfig(points=3000), np.random.default_rng(0))\n"
+        "pts, n, _ = make_cloud(obj, CloudConfig(points=3000, normals='fit'), np.random.default_rng(0))\n"
         "off = np.abs(n @ axes.T).max(axis=1) < 0.99\n"
         "assert 'open3d' in sys.modules and off.any(), 'the fit blends the faces near the edges'\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
+
+
+def _box_edge_distance(p: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Distance of points on a centred box's surface to its nearest edge: on a face, the
+    distance to that face's border."""
+    on = np.argmax(np.abs(p) / half, axis=1)  # the face each point lies on
+    gap = half[None, :] - np.abs(p)
+    gap[np.arange(len(p)), on] = np.inf
+    return gap.min(axis=1)
+
+
+def test_near_mesh_creases_is_the_distance_to_a_sharp_edge():
+    """A box's 12 edges are creases: exactly the points within the radius of one are flagged
+    (to the creases' sampling, a twentieth of the radius); a finely tessellated sphere has none
+    at 20 deg, and at 1 deg every point is near one of its edges."""
+    import trimesh
+
+    half = np.array([0.2, 0.15, 0.125])
+    box = trimesh.creation.box(2 * half)
+    pts, _ = trimesh.sample.sample_surface(box, 4000, seed=1)
+    near = near_mesh_creases(box, pts, 0.012, 20.0)
+    d = _box_edge_distance(pts, half)
+    assert near[d < 0.012 - 1e-4].all() and not near[d > 0.012 + 0.0007].any()
+    assert 0.05 < near.mean() < 0.5
+    assert not near_mesh_creases(box, pts, 0.0, 20.0).any()
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.2)
+    sp, _ = trimesh.sample.sample_surface(sphere, 2000, seed=2)
+    assert not near_mesh_creases(sphere, sp, 0.012, 20.0).any()
+    assert near_mesh_creases(sphere, sp, 0.012, 1.0).all()
+
+
+def _contact_stage(**cloud):
+    from toolkit.pipeline import resolve_pipeline
+    from toolkit.robot.description import default_description
+    from toolkit.stages.contacts import ContactStage
+
+    return ContactStage(resolve_pipeline({"cloud": {"points": 5000, **cloud}}), default_description(), 0.4, robot=False)
+
+
+@pytest.fixture
+def box_object(tmp_path):
+    import trimesh
+
+    from toolkit.objects import load_object
+
+    path = tmp_path / "box.stl"
+    trimesh.creation.box((0.4, 0.3, 0.25)).export(path)
+    return load_object(str(path))
+
+
+def test_the_searched_cloud_can_keep_a_pad_radius_from_the_creases(box_object):
+    """With crease_radius_m: null the searched samples of a mesh lie at least the fingertip
+    pad's radius (the robot description's) from every crease, carry their face's normal exactly,
+    and the stage counts what it left out; the default, 0, searches them all."""
+    from toolkit.robot.description import load_fingertips
+
+    r = load_fingertips().pad_radius_m
+    stage = _contact_stage(crease_radius_m=None)
+    cloud = stage.cloud(box_object, np.random.default_rng(0), {})
+    local = cloud.points - box_object.position
+    assert _box_edge_distance(local, np.array([0.2, 0.15, 0.125])).min() > r - 1e-4
+    assert np.allclose(np.abs(cloud.normals).max(axis=1), 1.0, atol=1e-12)
+    assert stage.crease_dropped > 0.1 * len(cloud)
+    every = _contact_stage()
+    full = every.cloud(box_object, np.random.default_rng(0), {})
+    assert every.crease_dropped == 0 and len(full) == len(cloud) + stage.crease_dropped
+
+
+def test_a_mesh_with_nothing_far_from_its_creases_is_one_clear_error(box_object):
+    stage = _contact_stage(crease_radius_m=0.2)
+    with pytest.raises(CloudError, match="crease_radius_m: 0"):
+        stage.cloud(box_object, np.random.default_rng(0), {})

@@ -23,6 +23,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from toolkit.cloud import Cloud
+from toolkit.contacts.sampling import FLAT_CAP_AXIAL, outward_axis
 from toolkit.contacts.metric import hull_epsilon, primitive_wrenches
 from toolkit.contacts.types import Approach, Quality, SearchContext, Slice, SliceSet, Triplets
 from toolkit.errors import CloudError, ConfigError, InputError, ToolkitError
@@ -291,8 +292,14 @@ def _check_triplets(cloud: Cloud, sets, side: str, level: int, tr: Triplets, r_d
     P, N = cloud.points, cloud.normals
     margin = cfg.normal_margin
     r_thumb = r_dir if cfg.thumb_normals == "away" else -r_dir  # thumb normals against r_thumb
-    assert (N[t] @ r_thumb < -margin).all()
-    assert (N[i] @ r_thumb > margin).all() and (N[m] @ r_thumb > margin).all()
+    flat = np.zeros(tr.idx.shape, dtype=bool)
+    if getattr(cfg, "split", "robot") == "robot" and cfg.min_axial_normal > 0:
+        # a flat end face's points (normals straight out of the end) are told apart by position
+        flat = (N[tr.idx] @ outward_axis(ss) >= FLAT_CAP_AXIAL) & (np.abs(N[tr.idx] @ r_thumb) <= margin)
+        both = flat.all(axis=1)
+        assert (P[t[both]] @ r_thumb < np.minimum(P[i[both]] @ r_thumb, P[m[both]] @ r_thumb)).all()
+    assert (N[t[~flat[:, 0]]] @ r_thumb < -margin).all()
+    assert (N[i[~flat[:, 1]]] @ r_thumb > margin).all() and (N[m[~flat[:, 2]]] @ r_thumb > margin).all()
     d_ti = np.linalg.norm(P[t] - P[i], axis=1)
     d_tm = np.linalg.norm(P[t] - P[m], axis=1)
     d_im = np.linalg.norm(P[i] - P[m], axis=1)
@@ -774,6 +781,31 @@ def _mesh_cloud(mesh, n: int = 20_000) -> Cloud:
 
     pts, face = trimesh.sample.sample_surface_even(mesh, n, seed=0)
     return Cloud(np.asarray(pts), np.asarray(mesh.face_normals)[face])
+
+
+def test_a_flat_end_face_gets_thumb_and_fingers_by_position():
+    """A box's end face, with exact face normals, faces neither towards the robot nor away:
+    the end-cap pass still draws its triplets there, every normal the face's, the thumb on the
+    side of the face its normals would face (the robot's, with thumb_normals toward), both
+    fingers on the other; the looser passes keep the normal rule alone (no such triplets)."""
+    import trimesh
+
+    half = np.array([0.25, 0.12, 0.1])
+    cloud = _mesh_cloud(trimesh.creation.box(2 * half))
+    axis, origin = np.array([1.0, 0.0, 0.0]), np.zeros(3)
+    sets = SLICER.build("planar").compute(cloud, axis, origin, CTX)
+    r_dir = CTX.robot_direction(origin, axis)
+    strict = SAMPLER.build({"name": "cross_slice"})
+    relaxed = strict.relaxed()
+    for side, sign in (("right", 1.0), ("left", -1.0)):
+        t = strict.sample_slice(cloud, sets[side], 0, r_dir, CTX, np.random.default_rng(0))
+        assert len(t) > 0
+        assert np.allclose(cloud.normals[t.idx] @ (sign * axis), 1.0)
+        P = cloud.points[t.idx]
+        assert (P[:, 0] @ r_dir).min() > (P[:, 1:] @ r_dir).max()  # thumbs on the robot's side of the face
+        assert (P[:, 0] @ r_dir).min() > -0.01 and (P[:, 1:] @ r_dir).max() < 0.01  # split about its centre
+        r = relaxed.sample_slice(cloud, sets[side], 0, r_dir, CTX, np.random.default_rng(0))
+        assert not (np.abs(cloud.normals[r.idx.ravel()] @ axis) > 0.99).any()
 
 
 def test_axis_split_pinches_a_thin_wall_thumb_outside():

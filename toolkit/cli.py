@@ -181,6 +181,8 @@ def _print_summary(doc: dict, notes: dict | None = None) -> None:
     o = doc["object"]
     status = "[green]grasp found[/]" if doc["success"] else f"[red]no grasp[/] (failed at {doc['failed_stage']})"
     con.print(f"[bold]{o['name']}[/] ({o['n_points']} points, seed {doc['seed']}): {status}")
+    if notes and "cloud" in notes:
+        con.print(f"cloud: {notes['cloud']}")
     g = doc["grasp"]
     if g:
         q = g["quality"]
@@ -203,7 +205,7 @@ def _print_summary(doc: dict, notes: dict | None = None) -> None:
         con.print(f"holding margin: {h['margin']:.2f} object weights on top of the weight, worst along "
                   f"{axis_name(h['worst_direction'])} "
                   f"({h['torque_limit_nm']:g} N m per finger joint, at least {h['min_normal_n']:g} N per fingertip)")
-    for stage in ("holding", "planning", "execution"):
+    for stage in ("holding_bound", "holding", "planning", "execution"):
         if notes and stage in notes:
             con.print(f"{stage}: {notes[stage]}")
     ex = doc.get("execution")

@@ -124,6 +124,30 @@ def estimate_normals(
     return n / norm
 
 
+def near_mesh_creases(mesh, points: np.ndarray, radius_m: float, max_angle_deg: float) -> np.ndarray:
+    """(n,) bool: True where a point lies within ``radius_m`` of an edge of ``mesh`` whose two
+    faces' normals differ by more than ``max_angle_deg`` (a crease; a smooth surface's fine
+    tessellation has none).  A fingertip of that radius there rests on both faces."""
+    from scipy.spatial import cKDTree
+
+    near = np.zeros(len(points), dtype=bool)
+    if radius_m <= 0 or len(mesh.face_adjacency) == 0:
+        return near
+    sharp = mesh.face_adjacency_angles > np.radians(max_angle_deg)
+    if not sharp.any():
+        return near
+    seg = mesh.vertices[mesh.face_adjacency_edges[sharp]]  # (e, 2, 3)
+    # the creases as dense points (spacing a tenth of the radius), then a range query per point
+    step = 0.1 * radius_m
+    lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+    counts = np.maximum(1, np.ceil(lengths / step).astype(int)) + 1
+    which = np.repeat(np.arange(len(seg)), counts)
+    t = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)) / np.repeat(counts - 1, counts)
+    samples = seg[which, 0] + t[:, None] * (seg[which, 1] - seg[which, 0])
+    d, _ = cKDTree(samples).query(points, distance_upper_bound=radius_m + 0.5 * step)
+    return np.isfinite(d)
+
+
 def mirror_complete(
     points: np.ndarray, normals: np.ndarray, viewpoint: np.ndarray, bin_m: float = 0.005, widest: float = 0.99
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -55,11 +55,19 @@ class CloudConfig(StrategyConfig):
     name: Literal["surface", "scan"] = Field("surface", description="surface sampling of the mesh, or a synthetic depth scan")
     points: int = Field(20000, ge=100, le=5_000_000, description="surface samples for meshes")
     normals: Literal["fit", "face"] = Field(
-        "fit", description="surface: a least-squares plane fit over each sample's normals_k nearest samples, oriented "
-        "by its mesh face (fit: the paper's estimate from a cloud; near an edge it blends the faces, as a fingertip "
-        "on the edge would), or the face's own normal (face: exact, and no open3d import)"
+        "face", description="surface: each mesh sample's own face normal (face: exact, and no open3d import), or a "
+        "least-squares plane fit over its normals_k nearest samples, oriented by its face (fit: the paper's estimate "
+        "from a cloud; within a few mm of an edge it blends the faces' normals)"
     )
     normals_k: int = Field(12, ge=5, le=100, description="neighbours of the least-squares plane fit")
+    crease_radius_m: float | None = Field(
+        0.0, ge=0, description="surface: samples this close to a crease of the mesh are not searched, where a fingertip "
+        "rests on both faces or rolls over the edge (null: the fingertip pad's radius, from the robot description; "
+        "0, the default: every sample is searched)"
+    )
+    crease_angle_deg: float = Field(
+        20.0, gt=0, le=180, description="a mesh edge whose two faces' normals differ by more than this is a crease"
+    )
     min_extent_m: float = Field(0.2, ge=0.0, description="smaller objects do not need (or fit) two hands")
     bottom_clearance_m: float = Field(
         0.01, ge=0.0, description="points this close above the lowest point rest on the support: not searched"

@@ -147,6 +147,12 @@ class _Query:
         cloud = self.contacts.cloud(self.obj, rng_cloud, td)
         timings.cloud, timings.normals = td["cloud"], td["normals"]
         res.n_points = len(cloud)
+        if self.contacts.crease_dropped:
+            cc = self.pipeline.cloud
+            res.notes["cloud"] = (
+                f"{self.contacts.crease_dropped} sample(s) within {self.contacts.crease_radius_m * 1e3:.0f} mm of a "
+                f"crease sharper than {cc.crease_angle_deg:g} deg are not searched"
+            )
         self.passed("cloud")
         robot = self.session is not None
         if robot:

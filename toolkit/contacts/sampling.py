@@ -23,12 +23,31 @@ from .types import Cloud, SearchContext, SliceSet, Triplets, empty_triplets
 
 MIN_BATCH = 64  # fewest drawn combinations checked per numpy pass
 LENGTH_TABLE_MAX = 250_000  # most pair distances tabulated per slice (else computed per draw)
+FLAT_CAP_AXIAL = 0.9  # an end-cap point whose normal . the axis out of its end is at least this lies on a flat end face
 
 
 def split_thumb_fingers(cloud: Cloud, indices: np.ndarray, r_dir: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Cloud indices for the thumb (normal . r < -margin) and the fingers (> margin)."""
     d = cloud.normals[indices] @ r_dir
     return indices[d < -margin], indices[d > margin]
+
+
+def split_flat_cap(cloud: Cloud, thumb_ix: np.ndarray, finger_ix: np.ndarray, d: np.ndarray, margin: float,
+                   outward: np.ndarray, min_axial: float) -> tuple[np.ndarray, np.ndarray]:
+    """Thumb and finger points of an end cap whose normals face neither way along ``d``
+    (``|n . d| <= margin``, ``n . outward >= max(min_axial, FLAT_CAP_AXIAL)``: the flat end face
+    of a box), told apart by where they lie instead: the thumb on the side of the cap the thumb
+    normals face (``(p - c) . d < 0``, ``c`` the centre of the cap's points in ``finger_ix``),
+    the fingers on the other.  The normal rule leaves such a face no thumb and no fingers
+    (plane-fit normals lend it some, blended at its edges)."""
+    N, P = cloud.normals, cloud.points
+    lim = max(min_axial, FLAT_CAP_AXIAL)
+    cap = finger_ix[(np.abs(N[finger_ix] @ d) <= margin) & (N[finger_ix] @ outward >= lim)]
+    if len(cap) < 3:
+        return cap[:0], cap[:0]
+    c = P[cap].mean(axis=0)
+    t = thumb_ix[(np.abs(N[thumb_ix] @ d) <= margin) & (N[thumb_ix] @ outward >= lim)]
+    return t[(P[t] - c) @ d < 0], cap[(P[cap] - c) @ d > 0]
 
 
 def outward_axis(slices: SliceSet) -> np.ndarray:
@@ -183,7 +202,7 @@ class _TripletSampler(Strategy):
         key = (test, id(slices), id(cloud))
         hit = self._caps.get(key)
         if hit is None:
-            if len(self._caps) >= 8:  # one query's two hands (two tests each), and the one before
+            if len(self._caps) >= 12:  # one query's two hands (three tests each), and the one before
                 self._caps.clear()
             hit = self._caps[key] = (bool(compute()), slices, cloud)
         return hit[0]
@@ -202,22 +221,25 @@ class _TripletSampler(Strategy):
 
         return self._per_hand("thin_wall", cloud, slices, compute)
 
-    def _end_cap_visible(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, outward: np.ndarray) -> bool:
+    def _end_cap_visible(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, outward: np.ndarray,
+                         by_normals: bool = False) -> bool:
         """Whether some level of this hand's slices has a thumb point and two finger points
-        that pass ``min_axial_normal``.  A partial scan may not see an end cap at all (a box
-        seen from the front shows no end face): the end-cap preference then falls back to every
-        point, for the whole hand, so that clouds that do show the caps sample exactly as before."""
+        that pass ``min_axial_normal`` (``by_normals``: among the points the normal rule alone
+        gives).  A partial scan may not see an end cap at all (a box seen from the front shows
+        no end face): the end-cap preference then falls back to every point, for the whole hand,
+        so that clouds that do show the caps sample exactly as before."""
         lim = self.config.min_axial_normal
+        pools = self._normal_pools if by_normals else self.pools
 
         def compute() -> bool:
             N = cloud.normals
             for level in range(len(slices.slices)):
-                st, sf = self.pools(cloud, slices, level, r_dir)
+                st, sf = pools(cloud, slices, level, r_dir)
                 if (N[st] @ outward >= lim).any() and (N[sf] @ outward >= lim).sum() >= 2:
                     return True
             return False
 
-        return self._per_hand("end_cap", cloud, slices, compute)
+        return self._per_hand("end_cap_by_normals" if by_normals else "end_cap", cloud, slices, compute)
 
     def sample(self, cloud: Cloud, slices: SliceSet, r_dir: np.ndarray, ctx: SearchContext, rng: np.random.Generator) -> list[Triplets]:
         """Triplets of every level of ``slices``, in level order."""
@@ -377,6 +399,24 @@ class CrossSliceSampler(_TripletSampler):
         return [x for x in (self.pinch(), self.relaxed()) if x is not None]
 
     def pools(self, cloud, slices, level, r_dir):
+        """The thumb and finger points of a level: by their normals (``split``), and in an end-cap
+        pass whose hand has no end-cap points by that rule, the flat end face's by position
+        (:func:`split_flat_cap`)."""
+        st, sf = self._normal_pools(cloud, slices, level, r_dir)
+        lim = self.config.min_axial_normal
+        if self.config.split == "robot" and lim > 0.0 and not self._end_cap_visible(cloud, slices, r_dir, outward_axis(slices), by_normals=True):
+            ix = self._finger_levels(slices, level)
+            ct, cf = split_flat_cap(cloud, slices.slices[level].indices, ix, self.thumb_direction(r_dir),
+                                    self.config.normal_margin, outward_axis(slices), lim)
+            st, sf = np.union1d(st, ct), np.union1d(sf, cf)
+        return st, sf
+
+    def _finger_levels(self, slices, level) -> np.ndarray:
+        k = self.config.neighbours
+        lv = range(max(0, level - k), min(len(slices.slices), level + k + 1))
+        return np.unique(np.concatenate([slices.slices[j].indices for j in lv]))
+
+    def _normal_pools(self, cloud, slices, level, r_dir):
         m = self.config.normal_margin
         if self.config.split == "axis":
             # thumb: normal . outward > m (the outer face of the end); fingers: < -m (the inner face)
@@ -384,8 +424,5 @@ class CrossSliceSampler(_TripletSampler):
         else:
             d = self.thumb_direction(r_dir)
         st, _ = split_thumb_fingers(cloud, slices.slices[level].indices, d, m)
-        k = self.config.neighbours
-        lv = range(max(0, level - k), min(len(slices.slices), level + k + 1))
-        ix = np.unique(np.concatenate([slices.slices[j].indices for j in lv]))
-        _, sf = split_thumb_fingers(cloud, ix, d, m)
+        _, sf = split_thumb_fingers(cloud, self._finger_levels(slices, level), d, m)
         return st, sf

@@ -173,6 +173,7 @@ class FingertipSpec:
         return self.thumb_contact_normal if finger == "thumb" else self.contact_normal
 
 
+@lru_cache(maxsize=4)
 def load_fingertips(path: Path | str = DESCRIPTION_FILE) -> FingertipSpec:
     path = Path(path)
     try:

@@ -15,10 +15,12 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from ..cloud import Cloud
+from ..cloud import MIN_POINTS, Cloud, near_mesh_creases
 from ..contacts.search import SearchCounts, TripletExclusion, candidate_grasps
 from ..contacts.types import Approach, Grasp, SearchContext
+from ..errors import CloudError
 from ..objects import LoadedObject, make_cloud
+from ..robot.description import load_fingertips
 
 
 class LazyTriplets:
@@ -67,13 +69,33 @@ class ContactStage:
 
     def cloud(self, obj: LoadedObject, rng: np.random.Generator, timings: dict) -> Cloud:
         """The cloud to search (``timings`` gets ``cloud`` and ``normals`` in ms); the points that
-        rest on the support are left out (fingers cannot get under the object)."""
+        rest on the support are left out (fingers cannot get under the object), and with
+        ``crease_radius_m`` a mesh's samples that near a crease (``crease_dropped`` counts them)."""
         cfg = self.pipeline.cloud
         pts, normals, _ = make_cloud(obj, cfg, rng, timings)
+        keep = np.ones(len(pts), dtype=bool)
         if cfg.bottom_clearance_m > 0:
             keep = pts[:, 2] > pts[:, 2].min() + cfg.bottom_clearance_m
-            pts, normals = pts[keep], normals[keep]
-        return Cloud(pts, normals)
+        self.crease_dropped = 0
+        radius = self.crease_radius_m
+        if obj.mesh is not None and cfg.name == "surface" and radius > 0:
+            t = time.perf_counter()
+            crease = keep & near_mesh_creases(obj.mesh, pts, radius, cfg.crease_angle_deg)
+            self.crease_dropped = int(crease.sum())
+            if (keep & ~crease).sum() < MIN_POINTS:
+                raise CloudError(
+                    f"{obj.source}: {int((keep & ~crease).sum())} of {len(pts)} samples lie {radius * 1e3:.0f} mm or "
+                    f"more from every crease sharper than {cfg.crease_angle_deg:g} deg: too few to search "
+                    "(cloud.crease_radius_m: 0 searches them all)"
+                )
+            keep &= ~crease
+            timings["normals"] = timings.get("normals", 0.0) + (time.perf_counter() - t) * 1e3
+        return Cloud(pts[keep], normals[keep])
+
+    @property
+    def crease_radius_m(self) -> float:
+        r = self.pipeline.cloud.crease_radius_m
+        return float(load_fingertips().pad_radius_m if r is None else r)
 
     def axes(self, cloud: Cloud) -> Approach:
         return self.approach.compute(cloud, self.ctx)
