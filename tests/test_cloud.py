@@ -68,8 +68,8 @@ def test_check_points_rejects(pts, needle):
 
 
 def test_mesh_samples_can_take_their_face_normals_without_open3d(tmp_path):
-    """cloud normals 'face' (the default): every sample of a box carries its face's normal
-    exactly (one of the six axis directions), and open3d is not imported; 'fit' is the plane fit."""
+    """cloud normals 'face': every sample of a box carries its face's normal exactly (one of the
+    six axis directions), and open3d is not imported; the default 'fit' is the plane fit."""
     import subprocess
     import sys
 
@@ -85,7 +85,7 @@ def test_mesh_samples_can_take_their_face_normals_without_open3d(tmp_path):
         "axes = np.vstack([np.eye(3), -np.eye(3)])\n"
         "assert np.allclose(np.abs(n @ axes.T).max(axis=1), 1.0, atol=1e-12), 'a normal off its face'\n"
         "assert 'open3d' not in sys.modules, 'open3d was imported'\n"
-        "pts, n, _ = make_cloud(obj, CloudConfig(points=3000, normals='fit'), np.random.default_rng(0))\n"
+        "pts, n, _ = make_cloud(obj, CloudConfig(points=3000), np.random.default_rng(0))\n"
         "off = np.abs(n @ axes.T).max(axis=1) < 0.99\n"
         "assert 'open3d' in sys.modules and off.any(), 'the fit blends the faces near the edges'\n"
     )
@@ -148,13 +148,13 @@ def test_the_searched_cloud_can_keep_a_pad_radius_from_the_creases(box_object):
     from toolkit.robot.description import load_fingertips
 
     r = load_fingertips().pad_radius_m
-    stage = _contact_stage(crease_radius_m=None)
+    stage = _contact_stage(crease_radius_m=None, normals="face")
     cloud = stage.cloud(box_object, np.random.default_rng(0), {})
     local = cloud.points - box_object.position
     assert _box_edge_distance(local, np.array([0.2, 0.15, 0.125])).min() > r - 1e-4
     assert np.allclose(np.abs(cloud.normals).max(axis=1), 1.0, atol=1e-12)
     assert stage.crease_dropped > 0.1 * len(cloud)
-    every = _contact_stage()
+    every = _contact_stage(normals="face")
     full = every.cloud(box_object, np.random.default_rng(0), {})
     assert every.crease_dropped == 0 and len(full) == len(cloud) + stage.crease_dropped
 

@@ -41,7 +41,6 @@ from toolkit.contacts.metric import (
     weak_directions,
 )
 from toolkit.contacts.types import Quality
-from toolkit.pipeline import resolve_pipeline
 from toolkit.query import run_query
 
 SEMI_AXES = np.array([0.15, 0.095, 0.095])
@@ -517,9 +516,7 @@ def test_learned_facets_skip_hulls_without_changing_the_grasps(monkeypatch):
         monkeypatch.setattr(search, "WEAK_SEEDS", 2 if bound else 0)
         monkeypatch.setattr(search, "PRE_SEEDS", 1 if bound else 0)
         monkeypatch.setattr(search, "hull_nearest_facets", counted)
-        # the plane-fit normals: the pan's rim then gives many pairs just below it
-        paper_cloud = resolve_pipeline({"cloud": {"normals": "fit"}})
-        out = [run_query("pan", pipeline=paper_cloud, seed=s, stages="contacts") for s in (0, 3)]
+        out = [run_query("pan", seed=s, stages="contacts") for s in (0, 3)]
         monkeypatch.undo()
         return [(r.grasp.cloud_indices.tolist(), r.counts["pairs_tested"]) for r in out], len(calls)
 
@@ -647,3 +644,4 @@ def test_a_failed_gate_names_a_direction_no_wrench_reaches_along():
         if closed:
             assert d is None
     assert n_out > 150, n_out
+

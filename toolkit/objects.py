@@ -55,9 +55,10 @@ class CloudConfig(StrategyConfig):
     name: Literal["surface", "scan"] = Field("surface", description="surface sampling of the mesh, or a synthetic depth scan")
     points: int = Field(20000, ge=100, le=5_000_000, description="surface samples for meshes")
     normals: Literal["fit", "face"] = Field(
-        "face", description="surface: each mesh sample's own face normal (face: exact, and no open3d import), or a "
-        "least-squares plane fit over its normals_k nearest samples, oriented by its face (fit: the paper's estimate "
-        "from a cloud; within a few mm of an edge it blends the faces' normals)"
+        "fit", description="surface: a least-squares plane fit over each sample's normals_k nearest samples, oriented "
+        "by its mesh face (fit: the paper's estimate from a cloud; within about 1 cm of an edge it blends the faces' "
+        "normals, as a fingertip on the edge would meet them), or the face's own normal (face: exact, and no open3d "
+        "import)"
     )
     normals_k: int = Field(12, ge=5, le=100, description="neighbours of the least-squares plane fit")
     crease_radius_m: float | None = Field(
