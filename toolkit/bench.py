@@ -17,6 +17,7 @@ import numpy as np
 from .cloud import Cloud, estimate_normals
 from .contacts.types import SearchContext
 from .errors import ConfigError
+from .paths import data_dir
 from .robot.description import default_description
 from .strategies import APPROACH, IK, SLICER
 from .tolerances import FK_CHECK_TOL_M
@@ -406,7 +407,7 @@ def _query_row(name: str, r, execute: bool) -> dict:
 
 
 #: the experiment ``toolkit bench runner`` runs by default
-BENCH_EXPERIMENT = Path(__file__).resolve().parents[1] / "experiments" / "quick.yaml"
+BENCH_EXPERIMENT = data_dir("experiments") / "quick.yaml"
 
 
 def bench_runner(

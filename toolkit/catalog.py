@@ -23,11 +23,12 @@ import numpy as np
 import yaml
 
 from toolkit.errors import InputError
+from toolkit.paths import data_dir
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
 
-CATALOG_DIR: Path = Path(__file__).resolve().parents[1] / "objects"
+CATALOG_DIR: Path = data_dir("objects")
 CATALOG_FILE: Path = CATALOG_DIR / "catalog.yaml"
 PYBULLET_PREFIX = "pybullet_data://"
 

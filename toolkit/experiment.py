@@ -255,10 +255,31 @@ def load_experiment(path: str | os.PathLike, check_objects: bool = True, cwd: st
 
     ``check_objects`` also loads every object once (a catalog mesh or a file that exists and
     reads); ``cwd`` is the folder a relative ``output`` is taken from (default: the current one)."""
-    path = Path(path)
+    path = shipped_experiment(Path(path))
     where = str(path)
     raw = read_yaml(path)
     return build_experiment(raw, path, check_objects=check_objects, cwd=cwd, where=where)
+
+
+def shipped_experiments() -> list[str]:
+    """The names of the experiment files that come with the toolkit (``experiments/``)."""
+    from .paths import data_dir
+
+    return sorted(p.stem for p in data_dir("experiments").glob("*.yaml"))
+
+
+def shipped_experiment(path: Path) -> Path:
+    """``path`` if it exists; else, for a bare name (``ablation``, ``ablation.yaml``) or the
+    checkout's own ``experiments/NAME.yaml`` asked for from another folder, the toolkit's copy of
+    that experiment (an installed package has no checkout).  Anything else comes back as given."""
+    from .paths import data_dir
+
+    if path.exists():
+        return path
+    bare = len(path.parts) == 1 or (len(path.parts) == 2 and path.parts[0] == "experiments")
+    name = path.name if path.suffix else f"{path.name}.yaml"
+    shipped = data_dir("experiments") / name
+    return shipped if bare and shipped.is_file() else path
 
 
 def build_experiment(raw: Mapping[str, Any], path: Path, check_objects: bool = True,
@@ -325,7 +346,7 @@ def read_yaml(path: Path) -> Any:
     import yaml
 
     if not path.exists():
-        raise ConfigError(f"{path}: no such experiment file")
+        raise ConfigError(f"{path}: no such experiment file (the toolkit's own: {', '.join(shipped_experiments())})")
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder, expected an experiment file (.yaml)")
     try:

@@ -15,9 +15,9 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from ..errors import InputError
+from ..paths import data_dir
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-URDF_DIR = REPO_ROOT / "urdf"
+URDF_DIR = data_dir("urdf")
 DESCRIPTION_FILE = URDF_DIR / "adars.yaml"
 
 SIDES = ("right", "left")

@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .description import DESCRIPTION_FILE, REPO_ROOT, SIDES, load_home
+from ..paths import record_path
+from .description import DESCRIPTION_FILE, SIDES, URDF_DIR, load_home
 
-ROBOT_URDF = REPO_ROOT / "urdf" / "adars.urdf"
+ROBOT_URDF = URDF_DIR / "adars.urdf"
 PACKAGE_PREFIX = "package://example-robot-data/"
 ALL_FINGERS = ("thumb", "index", "middle", "ring")
 USED_FINGERS = ("thumb", "index", "middle")
@@ -40,8 +41,9 @@ MOVABLE_TYPES = ("revolute", "continuous", "prismatic")
 
 
 def urdf_relative_path() -> str:
-    """The robot URDF relative to the repository root (for records)."""
-    return ROBOT_URDF.relative_to(REPO_ROOT).as_posix()
+    """The robot URDF relative to the repository root in a checkout, absolute for an installed
+    package (for records)."""
+    return record_path(ROBOT_URDF)
 
 
 def example_robot_data_dir() -> Path:
