@@ -645,3 +645,19 @@ def test_a_failed_gate_names_a_direction_no_wrench_reaches_along():
             assert d is None
     assert n_out > 150, n_out
 
+
+def test_scipys_private_solvers_are_checked_at_import(monkeypatch):
+    """The NNLS and qhull wrappers of scipy's private modules are used only where they agree
+    with the public nnls and ConvexHull (as on this scipy); one whose signature changed is not."""
+    import toolkit.contacts.metric as metric
+
+    assert metric._agrees_with_public_nnls() and metric._nnls_solution is metric._nnls_private
+    assert metric._Qhull is not None and metric._qhull_agrees()
+
+    def changed(*args):
+        raise TypeError("_nnls() takes 2 positional arguments")
+
+    monkeypatch.setattr(metric, "_nnls_core", changed)
+    assert not metric._agrees_with_public_nnls()
+    monkeypatch.setattr(metric, "_Qhull", changed)
+    assert not metric._qhull_agrees()

@@ -93,21 +93,37 @@ def force_closure_gate(W: np.ndarray) -> tuple[bool, np.ndarray | None]:
     return bool(ev[0] > (GATE_RANK_REL * max(1.0, float(np.sqrt(max(ev[-1], 0.0))))) ** 2), None
 
 
+def _nnls_public(A: np.ndarray, b: np.ndarray, maxiter: int) -> tuple[np.ndarray | None, float]:
+    try:
+        x, rnorm = nnls(A, b, maxiter=maxiter)
+        return x, float(rnorm)
+    except RuntimeError:
+        return None, float(np.inf)
+
+
+def _nnls_private(A: np.ndarray, b: np.ndarray, maxiter: int) -> tuple[np.ndarray | None, float]:
+    x, rnorm, info = _nnls_core(A, b, maxiter)
+    return (x, float(rnorm)) if info != 3 else (None, float(np.inf))
+
+
+def _agrees_with_public_nnls() -> bool:
+    """scipy's private solver is used only if this scipy's has the signature and the answers
+    it was written for (checked once, on a small problem with an active bound)."""
+    A = np.array([[1.0, 2.0, 0.5], [0.3, -1.0, 2.0], [2.0, 0.1, -0.7], [0.4, 0.9, 1.1]])
+    b = np.array([1.0, -2.0, 0.5, 0.3])
+    try:
+        x, r = _nnls_private(A, b, 100)
+    except Exception:  # noqa: BLE001 - any change of the private API
+        return False
+    x0, r0 = _nnls_public(A, b, 100)
+    return x is not None and np.allclose(x, x0, atol=1e-9) and abs(r - r0) < 1e-9
+
+
 try:  # scipy's compiled solver without the public wrapper's argument checks (a fixed cost per call)
     from scipy.optimize._nnls import _nnls as _nnls_core
-
-    def _nnls_solution(A: np.ndarray, b: np.ndarray, maxiter: int) -> tuple[np.ndarray | None, float]:
-        x, rnorm, info = _nnls_core(A, b, maxiter)
-        return (x, float(rnorm)) if info != 3 else (None, float(np.inf))
-
 except ImportError:  # pragma: no cover - other scipy versions
-
-    def _nnls_solution(A: np.ndarray, b: np.ndarray, maxiter: int) -> tuple[np.ndarray | None, float]:
-        try:
-            x, rnorm = nnls(A, b, maxiter=maxiter)
-            return x, float(rnorm)
-        except RuntimeError:
-            return None, float(np.inf)
+    _nnls_core = None
+_nnls_solution = _nnls_private if _nnls_core is not None and _agrees_with_public_nnls() else _nnls_public
 
 
 def hull_epsilon(W: np.ndarray) -> float:
@@ -185,9 +201,27 @@ def _hull_equations(W: np.ndarray) -> np.ndarray | None:
         return None
 
 
+def _qhull_agrees() -> bool:
+    """scipy's private qhull wrapper is used only if this scipy's gives ConvexHull's facets
+    (checked once, on a 6-D cross-polytope: 64 facets)."""
+    pts = np.vstack([np.eye(6), -np.eye(6)])
+    try:
+        q = _Qhull(b"i", np.array(pts, dtype=np.double, order="C"), b"Q0", required_options=None)
+        try:
+            eq = q.get_simplex_facet_array()[2]
+        finally:
+            q.close()
+    except Exception:  # noqa: BLE001 - any change of the private API
+        return False
+    ref = ConvexHull(pts).equations
+    return eq.shape == ref.shape and np.allclose(np.sort(eq, axis=0), np.sort(ref, axis=0), atol=1e-9)
+
+
 try:  # scipy's Cython wrapper of qhull (private; ConvexHull is the fallback)
     from scipy.spatial._qhull import _Qhull
 except ImportError:  # pragma: no cover - other scipy versions
+    _Qhull = None
+if _Qhull is not None and not _qhull_agrees():  # pragma: no cover - other scipy versions
     _Qhull = None
 
 
