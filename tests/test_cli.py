@@ -95,6 +95,9 @@ def test_no_grasp_is_exit_1_with_failed_stage(ellipsoid_npy, tmp_path):
         (["grasp", "rugbyball", "--sampler", "nope", "--stages", "contacts"], ["sampler", "nope", "random"]),
         (["grasp", "rugbyball", "--stages", "everything"], ["--stages", "contacts"]),
         (["grasp", "rugbyball", "--scale", "-1", "--stages", "contacts"], ["--scale"]),
+        (["grasp", "rugbybal", "--stages", "contacts"], ["did you mean 'rugbyball'?"]),
+        (["grasp", "rugbyball", "--sampler", "cross_slcie", "--stages", "contacts"], ["did you mean 'cross_slice'?"]),
+        (["grasp", "rugbyball", "--stages", "contact"], ["did you mean 'contacts'?"]),
     ],
 )
 def test_bad_arguments(args, needles):
@@ -104,7 +107,7 @@ def test_bad_arguments(args, needles):
 @pytest.mark.parametrize(
     "content, needles",
     [
-        ("pipeline:\n  sampler: {name: random, nmaxx: 3}\n", ["sampler.nmaxx", "unknown key"]),
+        ("pipeline:\n  sampler: {name: random, nmaxx: 3}\n", ["sampler.nmaxx", "unknown key", "did you mean 'nmax'?"]),
         ("pipeline:\n  sampler: {name: random, nmax: many}\n", ["sampler.nmax"]),
         ("pipeline:\n  samplr: {name: random}\n", ["samplr", "allowed"]),
         ("pipeline: [1, 2\n", ["not valid YAML"]),
@@ -169,3 +172,25 @@ def test_out_writes_the_contact_picture(tmp_path):
     assert p.returncode == 0, p.stderr
     pngs = list((tmp_path / "pics").glob("*.png"))
     assert len(pngs) == 1 and pngs[0].stat().st_size > 20_000
+
+
+def test_version_prints_the_packages_version():
+    import tomllib
+
+    p = run("--version")
+    want = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["version"]
+    assert p.returncode == 0 and p.stdout.strip() == f"toolkit {want}", (p.stdout, p.stderr)
+
+
+@pytest.mark.parametrize(
+    "command", [[], ["grasp"], ["objects"], ["strategies"], ["run"], ["validate"], ["bench"], ["bench", "ik"], ["bench", "e2e"]]
+)
+@pytest.mark.parametrize("flag", ["-h", "--help"])
+def test_every_command_answers_h_and_help(command, flag):
+    from typer.testing import CliRunner
+
+    from toolkit.cli import app
+
+    res = CliRunner().invoke(app, [*command, flag], prog_name="toolkit")
+    assert res.exit_code == 0, res.output
+    assert "Usage: toolkit" in res.output and " ".join(command) in res.output

@@ -18,14 +18,30 @@ import typer
 
 from .errors import InputError
 
+HELP_OPTIONS = {"help_option_names": ["-h", "--help"]}
 app = typer.Typer(
-    add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    context_settings=HELP_OPTIONS,
     help="Bimanual grasps of bulky objects with two anthropomorphic hands.",
 )
-bench_app = typer.Typer(add_completion=False, no_args_is_help=True, help="Benchmarks that print their figures.")
+bench_app = typer.Typer(no_args_is_help=True, context_settings=HELP_OPTIONS, help="Benchmarks that print their figures.")
 app.add_typer(bench_app, name="bench")
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        typer.echo(f"toolkit {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _toolkit(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True, help="print the version and exit"),
+) -> None:
+    """Bimanual grasps of bulky objects with two anthropomorphic hands."""
 
 
 def _fail(msg: str) -> None:

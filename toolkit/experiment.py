@@ -66,6 +66,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .errors import ConfigError, InputError
+from .registry import did_you_mean
 from .catalog import MAX_FRICTION
 from .pipeline import PIPELINE_KEYS, ROBOT_FAMILIES, STAGES, STRATEGY_FAMILIES, Pipeline, resolve_pipeline
 
@@ -291,7 +292,9 @@ def build_experiment(raw: Mapping[str, Any], path: Path, check_objects: bool = T
     raw = dict(raw)
     stage = raw.get("stages", DEFAULT_STAGES)
     if stage not in AVAILABLE_STAGES:
-        raise ConfigError(f"{where}:stages: unknown stage {stage!r}; allowed: {', '.join(AVAILABLE_STAGES)}")
+        raise ConfigError(
+            f"{where}:stages: unknown stage {stage!r}{did_you_mean(stage, AVAILABLE_STAGES)}; allowed: {', '.join(AVAILABLE_STAGES)}"
+        )
     if isinstance(raw.get("executor"), str):
         raw["executor"] = {"name": raw["executor"]}
     try:
@@ -394,7 +397,8 @@ def _objects(items: list[Any], base_dir: Path, where: str, check: bool, stages: 
             kind, label = "generated", spec.path
         else:
             raise ConfigError(
-                f"{key}: {spec.path!r}: no such file ({full}), not a catalog object (known: {', '.join(names)}) and "
+                f"{key}: {spec.path!r}: no such file ({full}){did_you_mean(spec.path, names)}, not a catalog object "
+                f"(known: {', '.join(names)}) and "
                 "not a generated shape (gen<seed>-<k>-<kind>, as toolkit bench e2e names them)"
             )
         if spec.scale is not None:

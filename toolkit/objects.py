@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from .catalog import DEFAULT_FRICTION, DEFAULT_MASS_KG, MAX_FRICTION
 from .cloud import check_points, estimate_normals
 from .errors import CloudError, InputError
-from .registry import StrategyConfig
+from .registry import StrategyConfig, did_you_mean
 
 MESH_SUFFIXES = {".obj", ".stl", ".ply", ".off", ".glb", ".gltf"}
 CLOUD_SUFFIXES = {".ply", ".pcd", ".xyz", ".npy", ".pts", ".txt"}
@@ -193,7 +193,8 @@ def load_object(
                                 DEFAULT_MASS_KG if mass_kg is None else float(mass_kg),
                                 DEFAULT_FRICTION if friction is None else float(friction))
         raise InputError(
-            f"{ref}: no such file, not a catalog object (known: {', '.join(catalog_names())}) and not a generated "
+            f"{ref}: no such file{did_you_mean(ref, catalog_names())}, not a catalog object (known: "
+            f"{', '.join(catalog_names())}) and not a generated "
             "shape (gen<seed>-<k>-<kind>, as toolkit bench e2e names them)"
         )
     if path.is_dir():

@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, ValidationErro
 
 from .errors import ConfigError
 from .objects import CloudConfig
-from .registry import StrategyConfig, format_validation_error
+from .registry import StrategyConfig, did_you_mean, format_validation_error
 from .strategies import FAMILIES
 
 STAGES = ("contacts", "ik", "plan", "execute")
@@ -202,5 +202,5 @@ def _mapping(v: Any, where: str) -> dict:
 
 def stages_upto(last: str) -> tuple[str, ...]:
     if last not in STAGES:
-        raise ConfigError(f"--stages: unknown stage {last!r}; allowed: {', '.join(STAGES)}")
+        raise ConfigError(f"--stages: unknown stage {last!r}{did_you_mean(last, STAGES)}; allowed: {', '.join(STAGES)}")
     return STAGES[: STAGES.index(last) + 1]

@@ -51,6 +51,14 @@ class Strategy:
         return f"{type(self).__name__}({self.config!r})"
 
 
+def did_you_mean(word: str, choices) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``choices`` to a mistyped ``word``, else ``''``."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def format_validation_error(prefix: str, err: pydantic.ValidationError) -> str:
     """One line naming each offending key, e.g. ``sampler.nmax: Input should be ...``."""
     parts = []
@@ -103,7 +111,8 @@ class Registry:
             return self._classes[name]
         except KeyError:
             raise ConfigError(
-                f"{where or self.family}: unknown strategy {name!r}; known: {', '.join(self.names())}"
+                f"{where or self.family}: unknown strategy {name!r}{did_you_mean(name, self.names())}; "
+                f"known: {', '.join(self.names())}"
             ) from None
 
     def config(self, spec: Mapping[str, Any] | StrategyConfig | str, where: str | None = None) -> StrategyConfig:
@@ -123,8 +132,10 @@ class Registry:
         try:
             return cls.Config(**dict(spec))
         except pydantic.ValidationError as err:
-            allowed = ", ".join(cls.Config.model_fields)
-            raise ConfigError(f"{format_validation_error(where, err)} (allowed keys: {allowed})") from None
+            allowed = list(cls.Config.model_fields)
+            unknown = [str(e["loc"][-1]) for e in err.errors() if e["type"] == "extra_forbidden" and e["loc"]]
+            hint = did_you_mean(unknown[0], allowed) if unknown else ""
+            raise ConfigError(f"{format_validation_error(where, err)}{hint} (allowed keys: {', '.join(allowed)})") from None
 
     def build(self, spec: Mapping[str, Any] | StrategyConfig | str, where: str | None = None) -> Any:
         cfg = self.config(spec, where)
