@@ -57,6 +57,7 @@ def test_the_wheel_ships_the_data_folders(wheel):
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
     requires = zipfile.ZipFile(wheel).read(meta).decode()
     assert "Requires-Dist: vhacdx" in requires  # the execute stage's convex decomposition
+    assert "Requires-Dist: trimesh[easy]" in requires  # rtree for closest points, which yourdfpy brought before
     assert 'yourdfpy>=0.0.56; extra == "test"' in requires  # only the tests load the URDF with it
 
 
