@@ -194,3 +194,24 @@ def test_every_command_answers_h_and_help(command, flag):
     res = CliRunner().invoke(app, [*command, flag], prog_name="toolkit")
     assert res.exit_code == 0, res.output
     assert "Usage: toolkit" in res.output and " ".join(command) in res.output
+
+
+def test_the_api_and_the_cli_run_the_same_stages_by_default():
+    import inspect
+
+    import toolkit
+    from toolkit import cli
+
+    api = inspect.signature(toolkit.run_query).parameters["stages"].default
+    assert api == cli.grasp.__defaults__[[*inspect.signature(cli.grasp).parameters].index("stages")].default == "execute"
+    assert {"run_query", "resolve_pipeline", "load_object", "Session", "Pipeline"} <= set(dir(toolkit))
+
+
+def test_a_result_prints_as_one_readable_line():
+    from toolkit import run_query
+
+    r = run_query("rugbyball", seed=3, stages="contacts")
+    line = repr(r)
+    assert "\n" not in line and len(line) < 200, line
+    assert line.startswith("GraspResult('rugbyball', seed=3, stages=contacts, success, quality=0.0") and line.endswith(" ms)")
+

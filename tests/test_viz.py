@@ -23,7 +23,7 @@ def result(tmp_path_factory):
     m.apply_scale([0.15, 0.095, 0.095])
     path = tmp_path_factory.mktemp("viz") / "ell.obj"
     m.export(path)
-    r = run_query(str(path), seed=0)
+    r = run_query(str(path), seed=0, stages="contacts")
     assert r.grasp is not None and r.trace is not None, r.failed_stage
     return r
 

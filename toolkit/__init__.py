@@ -3,8 +3,11 @@
 Python API mirroring the CLI::
 
     from toolkit import run_query, resolve_pipeline
-    result = run_query("rugbyball", resolve_pipeline({"sampler": {"name": "random"}}), seed=3)
+    result = run_query("rugbyball", resolve_pipeline({"sampler": {"name": "random"}}), seed=3, stages="ik")
+    print(result)                              # one line: success, quality, IK error, time
     print(result.to_json()["grasp"]["quality"])
+
+``stages`` defaults to ``execute`` (every stage, physics included), as ``toolkit grasp`` does.
 """
 
 from .errors import ConfigError, InputError, ToolkitError
@@ -30,6 +33,10 @@ def __getattr__(name):  # lazy: `import toolkit` stays cheap for the CLI
 
         return objects.load_object
     raise AttributeError(name)
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
 
 
 __all__ = ["ConfigError", "InputError", "ToolkitError", "run_query", "resolve_pipeline", "Pipeline", "Session", "load_object"]

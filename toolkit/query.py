@@ -47,7 +47,7 @@ def run_query(
     obj: LoadedObject | str,
     pipeline: Pipeline | None = None,
     seed: int = 0,
-    stages: tuple[str, ...] | str = "contacts",
+    stages: tuple[str, ...] | str = "execute",
     description: RobotDescription | None = None,
     scale: float | None = None,
     record: bool = False,
@@ -55,10 +55,11 @@ def run_query(
 ) -> GraspResult:
     """One bimanual grasp query on ``obj`` (a LoadedObject, or a catalog name or file).
 
-    ``stages``: the deepest stage (``"contacts" | "ik" | "plan" | "execute"``) or the tuple of
-    stages; ``record``: render frames of the execution (``result.frames``); ``session``: a
-    :class:`~toolkit.stages.Session` to run the robot stages in (its world is kept for the next
-    query); without one, a session is made for this query and closed at its end."""
+    ``stages``: the deepest stage (``"contacts" | "ik" | "plan" | "execute"``; by default
+    ``execute``, as for ``toolkit grasp``) or the tuple of stages; ``record``: render frames of
+    the execution (``result.frames``); ``session``: a :class:`~toolkit.stages.Session` to run the
+    robot stages in (its world is kept for the next query); without one, a session is made for
+    this query and closed at its end."""
     t_start = time.perf_counter()
     pipeline = pipeline or resolve_pipeline()
     stages = stages_upto(stages) if isinstance(stages, str) else tuple(stages)

@@ -89,6 +89,24 @@ class GraspResult:
     #: the JSON), None when not executed
     realtime_factor: float | None = None
 
+    def __repr__(self) -> str:
+        """One line a user can read: what was asked, how far it got and the figures that say so
+        (the whole record is :meth:`to_json`)."""
+        parts = [f"{self.object_name!r}", f"seed={self.seed}", f"stages={'+'.join(self.stages)}",
+                 "success" if self.success else f"failed_stage={self.failed_stage}"]
+        if self.grasp is not None:
+            parts.append(f"quality={self.grasp.quality.value:.4f}")
+        if self.holding is not None:
+            parts.append(f"holding_margin={self.holding['margin']:.2f}")
+        if self.ik is not None:
+            parts.append(f"ik={'solved' if self.ik['success'] else 'not solved'} ({self.ik['max_error_m'] * 1e3:.1f} mm)")
+        if self.plan is not None:
+            parts.append(f"path={'found' if self.plan['success'] else 'none'}")
+        if self.execution is not None:
+            parts.append(f"held={self.execution['held']}")
+        parts.append(f"{self.timings.total:.0f} ms")
+        return f"GraspResult({', '.join(parts)})"
+
     @classmethod
     def start(cls, obj: LoadedObject, seed: int, stages: tuple[str, ...]) -> "GraspResult":
         return cls(obj.name, obj.source, obj.scale, obj.pose, int(seed), tuple(stages), float(obj.mass_kg),
