@@ -215,3 +215,17 @@ def test_a_result_prints_as_one_readable_line():
     assert "\n" not in line and len(line) < 200, line
     assert line.startswith("GraspResult('rugbyball', seed=3, stages=contacts, success, quality=0.0") and line.endswith(" ms)")
 
+
+def test_progress_lines_go_to_stderr_only_and_only_when_asked():
+    """--progress: a line per stage on stderr, elapsed seconds first, the JSON alone on stdout;
+    by default (stderr not a terminal, as here) none."""
+    p = run("grasp", "rugbyball", "--stages", "ik", "--json", "--progress")
+    assert p.returncode == 0, p.stderr
+    json.loads(p.stdout)
+    lines = [ln for ln in p.stderr.splitlines() if " s  " in ln]
+    said = [ln.split(" s  ", 1)[1] for ln in lines]
+    assert said[0].startswith("the robot's world") and "force closure: passed" in said and said[-1] == "ik: passed"
+    times = [float(ln.split(" s  ")[0]) for ln in lines]
+    assert times == sorted(times)
+    quiet = run("grasp", "rugbyball", "--stages", "contacts", "--json")
+    assert not any(" s  " in ln for ln in quiet.stderr.splitlines())

@@ -44,6 +44,16 @@ def _toolkit(
     """Bimanual grasps of bulky objects with two anthropomorphic hands."""
 
 
+def _console():
+    """A rich console for tables: the terminal's width in a terminal; piped or redirected, wide
+    enough that no name or number is folded across lines (for grep and files)."""
+    import sys
+
+    from rich.console import Console
+
+    return Console() if sys.stdout.isatty() else Console(width=220)
+
+
 def _fail(msg: str) -> None:
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(2)
@@ -117,6 +127,9 @@ def grasp(
     cloud: Optional[str] = typer.Option(None, "--cloud", help="surface (mesh sampling) or scan (synthetic depth camera)"),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON (schema toolkit.grasp/1)"),
     out: Optional[Path] = typer.Option(None, "--out", help="directory for pictures of the result"),
+    progress: Optional[bool] = typer.Option(
+        None, "--progress/--no-progress", help="a line on stderr as each stage passes (default: when stderr is a terminal)"
+    ),
 ) -> None:
     """One bimanual grasp query on one object."""
     from .errors import ToolkitError
@@ -158,7 +171,10 @@ def grasp(
             st = stages_upto(stages)
             obj = load_object(object, scale=scale, position=default_description().object_position, mass_kg=mass,
                               friction=friction)
-            result = run_query(obj, pipe, seed=seed, stages=st, record=out is not None)
+            if progress is None:
+                progress = sys.stderr.isatty()
+            say = (lambda line: typer.echo(line, err=True)) if progress else None
+            result = run_query(obj, pipe, seed=seed, stages=st, record=out is not None, progress=say)
             if out is not None:
                 _write_pictures(result, obj, seed, out)
         except InputError as e:
@@ -241,7 +257,6 @@ def _print_summary(doc: dict, notes: dict | None = None) -> None:
 @app.command()
 def objects() -> None:
     """List the object catalog (name, source, size, points)."""
-    from rich.console import Console
     from rich.table import Table
 
     from .catalog import load_catalog
@@ -258,18 +273,17 @@ def objects() -> None:
             _fail(str(err))
         ext = m.bounds[1] - m.bounds[0]
         t.add_row(name, e.source, " x ".join(f"{x:.2f}" for x in ext), "mesh (20000 sampled)", f"{e.mass_kg:g}", f"{e.friction:g}", e.description)
-    Console(width=200).print(t)
+    _console().print(t)
 
 
 @app.command()
 def strategies() -> None:
     """List every registered strategy per family, with its parameters and defaults."""
-    from rich.console import Console
     from rich.table import Table
 
     from .strategies import FAMILIES
 
-    con = Console(width=200)
+    con = _console()
     for fam, reg in FAMILIES.items():
         rows = list(reg.describe())
         t = Table("name", "parameters (defaults)", "what it does", title=f"{fam}: {reg.doc}", title_justify="left")
@@ -434,7 +448,6 @@ def _emit(rows: list[dict], as_json: bool, title: str) -> None:
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
-    from rich.console import Console
     from rich.table import Table
 
     if not rows:
@@ -444,7 +457,7 @@ def _emit(rows: list[dict], as_json: bool, title: str) -> None:
     t = Table(*cols, title=title, title_justify="left")
     for r in rows:
         t.add_row(*("" if k not in r else f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in cols))
-    Console(width=220).print(t)
+    _console().print(t)
 
 
 @app.command("run")

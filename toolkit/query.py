@@ -30,6 +30,7 @@ counts and notes.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -52,6 +53,7 @@ def run_query(
     scale: float | None = None,
     record: bool = False,
     session=None,
+    progress: Callable[[str], None] | None = None,
 ) -> GraspResult:
     """One bimanual grasp query on ``obj`` (a LoadedObject, or a catalog name or file).
 
@@ -59,14 +61,15 @@ def run_query(
     ``execute``, as for ``toolkit grasp``) or the tuple of stages; ``record``: render frames of
     the execution (``result.frames``); ``session``: a :class:`~toolkit.stages.Session` to run the
     robot stages in (its world is kept for the next query); without one, a session is made for
-    this query and closed at its end."""
+    this query and closed at its end; ``progress``: called with a short line (elapsed seconds
+    first) as each stage is first passed and, at most once a second, as candidates go to IK."""
     t_start = time.perf_counter()
     pipeline = pipeline or resolve_pipeline()
     stages = stages_upto(stages) if isinstance(stages, str) else tuple(stages)
     description = description or default_description()
     if isinstance(obj, str):
         obj = load_object(obj, scale=scale, position=description.object_position)
-    q = _Query(obj, pipeline, seed, stages, description, record, session, t_start)
+    q = _Query(obj, pipeline, seed, stages, description, record, session, t_start, progress)
     try:
         q.search()
     finally:
@@ -79,8 +82,9 @@ class _Query:
     """The state of one query's loop; every write to the result happens here."""
 
     def __init__(self, obj: LoadedObject, pipeline: Pipeline, seed: int, stages: tuple[str, ...],
-                 description: RobotDescription, record: bool, session, t_start: float):
+                 description: RobotDescription, record: bool, session, t_start: float, progress=None):
         self.t_start = t_start  # the search's deadline counts from here
+        self.progress, self.last_said, self.tried = progress, -1.0, 0
         self.obj, self.pipeline, self.seed, self.stages = obj, pipeline, int(seed), stages
         self.result = GraspResult.start(obj, seed, stages)
         self.result.timings = Timings()
@@ -110,6 +114,7 @@ class _Query:
                 from .stages.session import Session
 
                 session, self.own_session = Session(visuals=record), True
+            self.say("the robot's world and the object's collision model", force=True)
             self.session = session.begin(obj, seed, record=record)
             self.ik.warm_up(self.session)
 
@@ -131,7 +136,19 @@ class _Query:
 
     # ------------------------------------------------------------------ bookkeeping
     def passed(self, stage: str) -> None:
-        self.deepest = max(self.deepest, FAIL_ORDER.index(stage))
+        k = FAIL_ORDER.index(stage)
+        if k > self.deepest:
+            self.say(f"{stage.replace('_', ' ')}: passed", force=True)
+        self.deepest = max(self.deepest, k)
+
+    def say(self, what: str, force: bool = False) -> None:
+        """Tell ``progress`` where the query is (at most once a second unless ``force``)."""
+        if self.progress is None:
+            return
+        t = time.perf_counter() - self.t_start
+        if force or t - self.last_said >= 1.0:
+            self.last_said = t
+            self.progress(f"{t:6.1f} s  {what}")
 
     def done(self) -> bool:
         return self.deepest >= self.goal or self.stop
@@ -251,6 +268,8 @@ class _Query:
         res, timings = self.result, self.result.timings
         if self.refuse_before_ik(grasp):
             return False
+        self.tried += 1
+        self.say(f"IK on force-closure candidate {self.tried} ({self.counts['ik_calls']} IK calls so far)")
         t = time.perf_counter()
         out = self.ik.run(Candidate(grasp), self.session)
         timings.ik += (time.perf_counter() - t) * 1e3
@@ -341,6 +360,7 @@ class _Query:
     def run_execution(self, cand) -> bool:
         """Run the planned grasp in physics once; its verdict ends the search."""
         res, timings = self.result, self.result.timings
+        self.say("execution in physics: approach, grip, lift, hold, pushes", force=True)
         t = time.perf_counter()
         out = self.execute.run(cand, self.session)
         timings.execution += (time.perf_counter() - t) * 1e3
