@@ -11,7 +11,11 @@
   mean quality, the median holding margin (object weights, of the trials with an IK
   solution), and mean and median of each stage time. A stage's time statistics
   are over the trials that ran that stage (time > 0); ``t_contacts_ms`` is the contact search
-  (cloud + normals + approach + slicing + triplets + grasp_search) and ``t_total_ms`` the query.
+  (cloud + normals + approach + slicing + triplets + grasp_search) and ``t_total_ms`` the query;
+  then the paper's Table II and III columns: ``n_points_mean``, ``t_grasp_ms_mean`` (triplets +
+  pairing + force closure) and ``t_paper_total_ms_mean`` (Grasp + IK + MP);
+* when every object of the run is one of the paper's ten, a section (and LaTeX tables) with the
+  paper's Tables I-III beside ours, cell by cell (``experiments/paper_reference.csv``);
 * ``funnel.png``, ``stage_times.png``, ``ik_times.png`` (when IK ran), ``quality.png``;
 * ``report.md`` (description, tables, figures) and ``tables.tex`` (booktabs).
 """
@@ -37,6 +41,9 @@ SUMMARY_COLUMNS = (
     "object", "variant", "trials", "crashed", "fc_grasps", "fc_pct", "ik_trials", "ik_success", "ik_pct",
     "path_pct", "lift_pct", "held_pct", "disturbance_pct", "quality_mean", "holding_margin_median",
     *[f"t_{s}_ms_{st}" for s in TIME_STAGES for st in ("mean", "median")],
+    # the paper's Tables II and III: points searched; Grasp = triplets + pairing and force closure,
+    # and its Total = Grasp + IK + MP (each a mean over the trials that ran it)
+    "n_points_mean", "t_grasp_ms_mean", "t_paper_total_ms_mean",
 )
 STAGE_LABELS = {
     "cloud": "cloud", "normals": "normals", "approach": "approach axis", "slicing": "slicing",
@@ -66,6 +73,7 @@ class Trial:
     held: bool | None = None
     disturbance_held: bool | None = None
     holding_margin: float | None = None
+    n_points: float | None = None
 
     @property
     def fc(self) -> bool:
@@ -111,6 +119,7 @@ def read_trials(path: Path) -> list[Trial]:
                 _num(r.get("path_length")), _bool(r.get("lifted")), times,
                 {c: r.get(c, "") for c in STRATEGY_COLUMNS}, r.get("error", ""),
                 _bool(r.get("held")), _bool(r.get("disturbance_held")), _num(r.get("holding_margin")),
+                _num(r.get("n_points")),
             ))
     return out
 
@@ -165,6 +174,12 @@ def _summary_row(obj: str, variant: str, g: list[Trial]) -> dict[str, Any]:
         vals = [t.times[s] for t in ran if t.times[s] > 0]
         row[f"t_{s}_ms_mean"] = mean(vals) if vals else None
         row[f"t_{s}_ms_median"] = median(vals) if vals else None
+    pts = [t.n_points for t in ran if t.n_points]
+    row["n_points_mean"] = mean(pts) if pts else None
+    grasp = [t.times["triplets"] + t.times["grasp_search"] for t in ran if t.times["triplets"] + t.times["grasp_search"] > 0]
+    row["t_grasp_ms_mean"] = mean(grasp) if grasp else None
+    parts = [row["t_grasp_ms_mean"], row["t_ik_ms_mean"], row["t_planning_ms_mean"]]
+    row["t_paper_total_ms_mean"] = sum(x for x in parts if x is not None) if parts[0] is not None else None
     return row
 
 
@@ -449,6 +464,87 @@ def _tex_table(rows: list[dict[str, Any]], caption: str, label: str, first: str,
     return "\n".join(out)
 
 
+# ----------------------------------------------------------------------------- the paper's tables
+#: the paper's Tables I-III as this report lays them out: (title, [(summary.csv key, column of
+#: experiments/paper_reference.csv, the paper's header, digits)])
+PAPER_TABLES = (
+    ("Table I: success (%)", [("fc_pct", "fc_pct", "FC grasp", 1), ("ik_pct", "ik_pct", "IK solution", 1),
+                              ("path_pct", "path_pct", "F-CP solution", 1)]),
+    ("Table II: point-cloud treatment (ms)", [("n_points_mean", "n_points", "No. points", 0),
+                                              ("t_normals_ms_mean", "normals_ms", "Ne", 1),
+                                              ("t_approach_ms_mean", "approach_ms", "DA", 1),
+                                              ("t_slicing_ms_mean", "slices_ms", "Slices", 1)]),
+    ("Table III: grasp, IK and motion planning (ms)", [("t_grasp_ms_mean", "grasp_ms", "Grasp", 1),
+                                                        ("t_ik_ms_mean", "ik_ms", "IK", 1),
+                                                        ("t_planning_ms_mean", "mp_ms", "MP", 1),
+                                                        ("t_paper_total_ms_mean", "total_ms", "Total", 1)]),
+)
+PAPER_TRIALS = 30  # per object in the paper: its pooled rates weight the objects alike
+PAPER_NOTE = (
+    "Each cell: ours / the paper's (ours minus the paper's). Rates as in the paper: FC of the trials, IK of "
+    "the FC trials, path of the IK-solved trials; times are means over the trials that ran the stage, Grasp "
+    "is triplets + pairing + force closure and Total is Grasp + IK + MP. Mean of objects is the paper's "
+    "overall figure (the ten objects' values averaged); pooled counts every trial alike (the paper's from its "
+    "30 trials per object; not for times). What differs: the hardware (the paper's 2016 computer), the "
+    "objects (our catalog's meshes stand in for its GrabCAD models and YCB scans, 20,000 surface samples "
+    "instead of its clouds), and our robot stages (our IK, collision model and path re-checks). The paper's "
+    "own Totals of the football, the pan and the wood are not the sums of their rows (4397, 3554 and 1943)."
+)
+
+
+def read_paper_reference() -> dict[str, dict[str, float]]:
+    """The paper's Tables I-III per object (``experiments/paper_reference.csv``)."""
+    from .paths import data_dir
+
+    with open(data_dir("experiments") / "paper_reference.csv", newline="") as f:
+        return {r["object"]: {k: float(v) for k, v in r.items() if k != "object"} for r in csv.DictReader(f)}
+
+
+def _paper_pooled(ref: dict[str, dict[str, float]], col: str) -> float | None:
+    """The paper's pooled rate: every object's 30 trials alike, each rate of the stage before."""
+    fc = [r["fc_pct"] / 100 for r in ref.values()]
+    ik = [r["ik_pct"] / 100 for r in ref.values()]
+    path = [r["path_pct"] / 100 for r in ref.values()]
+    if col == "fc_pct":
+        return 100 * sum(fc) / len(fc)
+    if col == "ik_pct":
+        return 100 * sum(a * b for a, b in zip(fc, ik)) / sum(fc)
+    if col == "path_pct":
+        return 100 * sum(a * b * c for a, b, c in zip(fc, ik, path)) / sum(a * b for a, b in zip(fc, ik))
+    return None
+
+
+def _vs(ours: float | None, paper: float | None, digits: int) -> str:
+    o = "–" if ours is None else f"{ours:.{digits}f}"
+    if paper is None:
+        return o
+    d = "" if ours is None else f" ({ours - paper:+.{digits}f})"
+    return f"{o} / {paper:.{digits}f}{d}"
+
+
+def paper_tables(rows: list[dict[str, Any]]) -> list[tuple[str, list[str], list[list[str]]]] | None:
+    """Tables I-III of every variant beside the paper's: (title, header, body rows of cells),
+    or None when some object of the run is not one of the paper's."""
+    ref = read_paper_reference()
+    objects = _ordered(r["object"] for r in rows if r["object"] != ALL)
+    if not objects or not set(objects) <= set(ref):
+        return None
+    out = []
+    for v in _ordered(r["variant"] for r in rows):
+        mine = {r["object"]: r for r in rows if r["variant"] == v}
+        for title, cols in PAPER_TABLES:
+            body = [[o] + [_vs(mine[o][k], ref[o][c], d) for k, c, _, d in cols] for o in objects]
+            means = []
+            for k, c, _, d in cols:
+                vals = [mine[o][k] for o in objects if mine[o][k] is not None]
+                means.append(_vs(mean(vals) if vals else None, mean(ref[o][c] for o in objects), d))
+            body.append(["mean of objects"] + means)
+            body.append(["pooled"] + [_vs(mine[ALL][k], _paper_pooled({o: ref[o] for o in objects}, c), d)
+                                      for k, c, _, d in cols])
+            out.append((f"{title}, variant {v}", ["Object"] + [h for _, _, h, _ in cols], body))
+    return out
+
+
 def _label_id(s: str) -> str:
     import re
 
@@ -470,6 +566,15 @@ def write_tables_tex(rows: list[dict[str, Any]], path: Path, name: str) -> Path:
         sub = [r for r in rows if r["variant"] == v]
         parts.append(_tex_table(sub, f"{_tex(name)}, variant {_tex(v)}: results per object. {note}",
                                 f"tab:{_label_id(name)}-{_label_id(v)}", "Object", stages))
+    for title, header, body in paper_tables(rows) or []:
+        out = ["\\begin{table}[t]", "\\centering", f"\\caption{{{_tex(title)}. {_tex(PAPER_NOTE)}}}",
+               f"\\label{{tab:{_label_id(name)}-{_label_id(title)}}}", "\\begin{tabular}{l" + "r" * (len(header) - 1) + "}",
+               "\\toprule", " & ".join(_tex(h) for h in header) + " \\\\", "\\midrule"]
+        for k, cells in enumerate(body):
+            if k == len(body) - 2:
+                out.append("\\midrule")
+            out.append(" & ".join(_tex(c) for c in cells) + " \\\\")
+        parts.append("\n".join(out + ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]))
     path.write_text("\n".join(parts))
     return path
 
@@ -531,6 +636,17 @@ def write_report_md(trials: list[Trial], rows: list[dict[str, Any]], pngs: dict[
         "",
         _md_table([r for r in rows if r["object"] != ALL], stages),
         "",
+    ]
+    tables = paper_tables(rows)
+    if tables:
+        lines += ["## Beside the paper: Tables I-III", "", PAPER_NOTE, ""]
+        for title, header, body in tables:
+            lines += [f"### {title}", "", "| " + " | ".join(header) + " |",
+                      "|---|" + "---:|" * (len(header) - 1)]
+            lines += ["| " + " | ".join(c if k < len(body) - 2 else f"**{c}**" if i == 0 else c for i, c in enumerate(cells)) + " |"
+                      for k, cells in enumerate(body)]
+            lines.append("")
+    lines += [
         "## Figures",
         "",
     ]
