@@ -229,3 +229,22 @@ def test_progress_lines_go_to_stderr_only_and_only_when_asked():
     assert times == sorted(times)
     quiet = run("grasp", "rugbyball", "--stages", "contacts", "--json")
     assert not any(" s  " in ln for ln in quiet.stderr.splitlines())
+
+
+def test_the_shell_completes_strategy_names_and_stages():
+    """TAB after --sampler lists the registered samplers (and after --stages the stages), from
+    the registries at completion time: --help itself does not import them."""
+    import os
+
+    def complete(words: str, k: int) -> list[str]:
+        env = {**os.environ, "_TOOLKIT_COMPLETE": "complete_bash", "COMP_WORDS": words, "COMP_CWORD": str(k)}
+        script = Path(sys.executable).parent / "toolkit"  # the console script: its name is the variable's
+        p = subprocess.run([str(script)], env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        return p.stdout.split()
+
+    from toolkit.strategies import FAMILIES
+
+    assert complete("toolkit grasp rugbyball --sampler ", 4) == FAMILIES["sampler"].names()
+    assert complete("toolkit grasp rugbyball --ik an", 4) == ["analytic"]
+    assert complete("toolkit grasp rugbyball --stages ", 4) == ["contacts", "ik", "plan", "execute"]

@@ -54,6 +54,22 @@ def _console():
     return Console() if sys.stdout.isatty() else Console(width=220)
 
 
+#: the strategy options' help: the names are listed by `toolkit strategies` and completed by the
+#: shell (building them imports every family's registry, about 1 s, which --help does not pay)
+_LISTED = " (toolkit strategies lists them; TAB completes them)"
+
+
+def _names(family: str):
+    """Shell completion of a family's registered strategy names."""
+
+    def complete(incomplete: str) -> list[str]:
+        from .strategies import FAMILIES
+
+        return [n for n in FAMILIES[family].names() if n.startswith(incomplete)]
+
+    return complete
+
+
 def _fail(msg: str) -> None:
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(2)
@@ -106,17 +122,24 @@ def grasp(
     object: str = typer.Argument(..., help="catalog name (toolkit objects) or a mesh / point-cloud file"),
     seed: int = typer.Option(0, "--seed", help="random seed of the query"),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML with a pipeline: block (as in experiment files)"),
-    approach: Optional[str] = typer.Option(None, "--approach", help="approach strategy name"),
-    slicer: Optional[str] = typer.Option(None, "--slicer", help="slicer strategy name"),
-    sampler: Optional[str] = typer.Option(None, "--sampler", help="triplet sampler name"),
-    metric: Optional[str] = typer.Option(None, "--metric", help="force-closure metric name"),
-    ik: Optional[str] = typer.Option(None, "--ik", help="IK solver name"),
-    planner: Optional[str] = typer.Option(None, "--planner", help="motion planner name"),
-    controller: Optional[str] = typer.Option(None, "--controller", help="execution controller name"),
+    approach: Optional[str] = typer.Option(None, "--approach", help="approach strategy name" + _LISTED,
+                                           autocompletion=_names("approach")),
+    slicer: Optional[str] = typer.Option(None, "--slicer", help="slicer strategy name" + _LISTED, autocompletion=_names("slicer")),
+    sampler: Optional[str] = typer.Option(None, "--sampler", help="triplet sampler name" + _LISTED,
+                                          autocompletion=_names("sampler")),
+    metric: Optional[str] = typer.Option(None, "--metric", help="force-closure metric name" + _LISTED,
+                                         autocompletion=_names("metric")),
+    ik: Optional[str] = typer.Option(None, "--ik", help="IK solver name" + _LISTED, autocompletion=_names("ik")),
+    planner: Optional[str] = typer.Option(None, "--planner", help="motion planner name" + _LISTED,
+                                          autocompletion=_names("planner")),
+    controller: Optional[str] = typer.Option(None, "--controller", help="execution controller name" + _LISTED,
+                                             autocompletion=_names("controller")),
     disturbance: Optional[float] = typer.Option(
         None, "--disturbance", help="the disturbance test's push, in object weights (controller.disturbance_fraction; 0: none)"
     ),
-    stages: str = typer.Option("execute", "--stages", help="run up to and including: contacts|ik|plan|execute"),
+    stages: str = typer.Option("execute", "--stages", help="run up to and including: contacts|ik|plan|execute",
+                               autocompletion=lambda incomplete: [s for s in ("contacts", "ik", "plan", "execute")
+                                                                  if s.startswith(incomplete)]),
     points: Optional[int] = typer.Option(None, "--points", help="surface samples for meshes"),
     scale: Optional[float] = typer.Option(None, "--scale", help="multiply file coordinates (0.001 for mm)"),
     mass: Optional[float] = typer.Option(None, "--mass", help="the object's mass in kg (physics; default: the catalog's, or 1 kg)"),
@@ -124,7 +147,8 @@ def grasp(
         None, "--friction", help="the object's Coulomb friction (physics, and the force-closure test unless metric.mu is set; "
         "default: the catalog's, or 0.4)",
     ),
-    cloud: Optional[str] = typer.Option(None, "--cloud", help="surface (mesh sampling) or scan (synthetic depth camera)"),
+    cloud: Optional[str] = typer.Option(None, "--cloud", help="surface (mesh sampling) or scan (synthetic depth camera)",
+                                        autocompletion=lambda incomplete: [s for s in ("surface", "scan") if s.startswith(incomplete)]),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON (schema toolkit.grasp/1)"),
     out: Optional[Path] = typer.Option(None, "--out", help="directory for pictures of the result"),
     progress: Optional[bool] = typer.Option(
