@@ -403,11 +403,10 @@ class CrossSliceSampler(_TripletSampler):
         pass whose hand has no end-cap points by that rule, the flat end face's by position
         (:func:`split_flat_cap`)."""
         st, sf = self._normal_pools(cloud, slices, level, r_dir)
-        lim = self.config.min_axial_normal
-        if self.config.split == "robot" and lim > 0.0 and not self._end_cap_visible(cloud, slices, r_dir, outward_axis(slices), by_normals=True):
-            ix = self._finger_levels(slices, level)
-            ct, cf = split_flat_cap(cloud, slices.slices[level].indices, ix, self.thumb_direction(r_dir),
-                                    self.config.normal_margin, outward_axis(slices), lim)
+        lim, out = self.config.min_axial_normal, outward_axis(slices)
+        if self.config.split == "robot" and lim > 0.0 and not self._end_cap_visible(cloud, slices, r_dir, out, by_normals=True):
+            ct, cf = split_flat_cap(cloud, slices.slices[level].indices, self._finger_levels(slices, level),
+                                    self.thumb_direction(r_dir), self.config.normal_margin, out, lim)
             st, sf = np.union1d(st, ct), np.union1d(sf, cf)
         return st, sf
 

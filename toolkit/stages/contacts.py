@@ -80,15 +80,15 @@ class ContactStage:
         radius = self.crease_radius_m
         if obj.mesh is not None and cfg.name == "surface" and radius > 0:
             t = time.perf_counter()
-            crease = keep & near_mesh_creases(obj.mesh, pts, radius, cfg.crease_angle_deg)
-            self.crease_dropped = int(crease.sum())
-            if (keep & ~crease).sum() < MIN_POINTS:
+            crease = near_mesh_creases(obj.mesh, pts, radius, cfg.crease_angle_deg)
+            self.crease_dropped = int((keep & crease).sum())
+            keep &= ~crease
+            if keep.sum() < MIN_POINTS:
                 raise CloudError(
-                    f"{obj.source}: {int((keep & ~crease).sum())} of {len(pts)} samples lie {radius * 1e3:.0f} mm or "
+                    f"{obj.source}: {int(keep.sum())} of {len(pts)} samples lie {radius * 1e3:.0f} mm or "
                     f"more from every crease sharper than {cfg.crease_angle_deg:g} deg: too few to search "
                     "(cloud.crease_radius_m: 0 searches them all)"
                 )
-            keep &= ~crease
             timings["normals"] = timings.get("normals", 0.0) + (time.perf_counter() - t) * 1e3
         return Cloud(pts[keep], normals[keep])
 
