@@ -449,19 +449,29 @@ def _tex(s: str) -> str:
     return "".join(rep.get(ch, ch) for ch in s)
 
 
-def _tex_table(rows: list[dict[str, Any]], caption: str, label: str, first: str, stages: tuple[bool, bool, bool]) -> str:
-    cols = _table_columns(stages, tex=True)
+def _booktabs(caption: str, label: str, header: list[str], body: list[list[str]], rule_before: set[int]) -> str:
+    """A booktabs table: the first column left, the others right; a rule before the body rows
+    in ``rule_before``; cells as given (TeX), empty ones ``--``."""
     out = ["\\begin{table}[t]", "\\centering", f"\\caption{{{caption}}}", f"\\label{{{label}}}",
-           "\\begin{tabular}{l" + "r" * len(cols) + "}", "\\toprule", " & ".join([first] + [h for h, _ in cols]) + " \\\\", "\\midrule"]
-    for r in rows:
-        name = r["object"] if first == "Object" else r["variant"]
-        if r["object"] == ALL and first == "Object":
+           "\\begin{tabular}{l" + "r" * (len(header) - 1) + "}", "\\toprule", " & ".join(header) + " \\\\", "\\midrule"]
+    for k, cells in enumerate(body):
+        if k in rule_before:
             out.append("\\midrule")
-            name = "All objects"
-        cells = [_tex(name)] + [f(r) for _, f in cols]
         out.append(" & ".join(c if c else "--" for c in cells) + " \\\\")
     out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
     return "\n".join(out)
+
+
+def _tex_table(rows: list[dict[str, Any]], caption: str, label: str, first: str, stages: tuple[bool, bool, bool]) -> str:
+    cols = _table_columns(stages, tex=True)
+    body, rules = [], set()
+    for r in rows:
+        name = r["object"] if first == "Object" else r["variant"]
+        if r["object"] == ALL and first == "Object":
+            rules.add(len(body))
+            name = "All objects"
+        body.append([_tex(name)] + [f(r) for _, f in cols])
+    return _booktabs(caption, label, [first] + [h for h, _ in cols], body, rules)
 
 
 # ----------------------------------------------------------------------------- the paper's tables
@@ -479,7 +489,6 @@ PAPER_TABLES = (
                                                         ("t_planning_ms_mean", "mp_ms", "MP", 1),
                                                         ("t_paper_total_ms_mean", "total_ms", "Total", 1)]),
 )
-PAPER_TRIALS = 30  # per object in the paper: its pooled rates weight the objects alike
 PAPER_NOTE = (
     "Each cell: ours / the paper's (ours minus the paper's). Rates as in the paper: FC of the trials, IK of "
     "the FC trials, path of the IK-solved trials; times are means over the trials that ran the stage, Grasp "
@@ -566,15 +575,9 @@ def write_tables_tex(rows: list[dict[str, Any]], path: Path, name: str) -> Path:
         sub = [r for r in rows if r["variant"] == v]
         parts.append(_tex_table(sub, f"{_tex(name)}, variant {_tex(v)}: results per object. {note}",
                                 f"tab:{_label_id(name)}-{_label_id(v)}", "Object", stages))
-    for title, header, body in paper_tables(rows) or []:
-        out = ["\\begin{table}[t]", "\\centering", f"\\caption{{{_tex(title)}. {_tex(PAPER_NOTE)}}}",
-               f"\\label{{tab:{_label_id(name)}-{_label_id(title)}}}", "\\begin{tabular}{l" + "r" * (len(header) - 1) + "}",
-               "\\toprule", " & ".join(_tex(h) for h in header) + " \\\\", "\\midrule"]
-        for k, cells in enumerate(body):
-            if k == len(body) - 2:
-                out.append("\\midrule")
-            out.append(" & ".join(_tex(c) for c in cells) + " \\\\")
-        parts.append("\n".join(out + ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]))
+    for title, header, body in paper_tables(rows) or []:  # the two overall rows under a rule
+        parts.append(_booktabs(f"{_tex(title)}. {_tex(PAPER_NOTE)}", f"tab:{_label_id(name)}-{_label_id(title)}",
+                               [_tex(h) for h in header], [[_tex(c) for c in cells] for cells in body], {len(body) - 2}))
     path.write_text("\n".join(parts))
     return path
 
