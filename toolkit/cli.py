@@ -59,15 +59,34 @@ def _console():
 _LISTED = " (toolkit strategies lists them; TAB completes them)"
 
 
+def _completion(values):
+    """Shell completion from ``values()``, asked for only when the shell completes."""
+    return lambda incomplete: [v for v in values() if v.startswith(incomplete)]
+
+
 def _names(family: str):
     """Shell completion of a family's registered strategy names."""
 
-    def complete(incomplete: str) -> list[str]:
+    def names():
         from .strategies import FAMILIES
 
-        return [n for n in FAMILIES[family].names() if n.startswith(incomplete)]
+        return FAMILIES[family].names()
 
-    return complete
+    return _completion(names)
+
+
+def _stage_names():
+    from .pipeline import STAGES
+
+    return STAGES
+
+
+def _cloud_names():
+    from typing import get_args
+
+    from .objects import CloudConfig
+
+    return get_args(CloudConfig.model_fields["name"].annotation)
 
 
 def _fail(msg: str) -> None:
@@ -138,8 +157,7 @@ def grasp(
         None, "--disturbance", help="the disturbance test's push, in object weights (controller.disturbance_fraction; 0: none)"
     ),
     stages: str = typer.Option("execute", "--stages", help="run up to and including: contacts|ik|plan|execute",
-                               autocompletion=lambda incomplete: [s for s in ("contacts", "ik", "plan", "execute")
-                                                                  if s.startswith(incomplete)]),
+                               autocompletion=_completion(_stage_names)),
     points: Optional[int] = typer.Option(None, "--points", help="surface samples for meshes"),
     scale: Optional[float] = typer.Option(None, "--scale", help="multiply file coordinates (0.001 for mm)"),
     mass: Optional[float] = typer.Option(None, "--mass", help="the object's mass in kg (physics; default: the catalog's, or 1 kg)"),
@@ -148,7 +166,7 @@ def grasp(
         "default: the catalog's, or 0.4)",
     ),
     cloud: Optional[str] = typer.Option(None, "--cloud", help="surface (mesh sampling) or scan (synthetic depth camera)",
-                                        autocompletion=lambda incomplete: [s for s in ("surface", "scan") if s.startswith(incomplete)]),
+                                        autocompletion=_completion(_cloud_names)),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON (schema toolkit.grasp/1)"),
     out: Optional[Path] = typer.Option(None, "--out", help="directory for pictures of the result"),
     progress: Optional[bool] = typer.Option(
