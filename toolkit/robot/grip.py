@@ -360,14 +360,12 @@ def holding_margin(points: np.ndarray, inward: np.ndarray, com: np.ndarray, mass
     balance the weight plus beta weights along d at the centre of mass (one linear program per
     direction; beta in [MARGIN_FLOOR, MARGIN_CEILING], the floor when none balances).  When the
     weight alone is too much (``-z`` below 0) the margin is that shortfall, along ``-z``."""
+    from scipy.linalg import block_diag
+
     E, W, N = _cone_program(points, inward, com, mu, edges)
-    blocks = []
-    for i, J in enumerate(jacobians):  # every finger joint within the limit, both signs
-        T = J.T @ E[:, i * edges:(i + 1) * edges]
-        block = np.zeros((2 * len(T), E.shape[1]))
-        block[:, i * edges:(i + 1) * edges] = np.vstack([T, -T])
-        blocks.append(block)
-    A_lim = np.vstack(blocks) if blocks else np.zeros((0, E.shape[1]))
+    # every finger joint within the limit, both signs: contact i's torques J_i^T E_i lambda_i
+    blocks = [np.vstack([T, -T]) for T in (J.T @ E[:, i * edges:(i + 1) * edges] for i, J in enumerate(jacobians))]
+    A_lim = block_diag(*blocks) if blocks else np.zeros((0, E.shape[1]))
     return _margins(W, N, mass_kg, min_normal_n, A_lim, np.full(len(A_lim), float(torque_limit_nm)),
                     float(torque_limit_nm))
 
