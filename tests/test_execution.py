@@ -15,7 +15,7 @@ from toolkit.errors import ConfigError, InputError
 from toolkit.failures import Failure
 from toolkit.robot.grip import balanced_grip_forces, holding_torque
 from toolkit.robot.kinematics import RobotJoints, load_kinematics
-from toolkit.robot.physics import ExecutionResult, _Track
+from toolkit.robot.physics import REPLAY_HZ, ExecutionResult, _Track
 from toolkit.robot.pregrasp import approach_path
 from toolkit.robot.world import World
 from toolkit.strategies import CONTROLLER
@@ -621,6 +621,18 @@ def test_planned_grasp_lifts_and_holds(world, planned):
     assert [(c.a, c.b) for c in after] == [(c.a, c.b) for c in before]
     d = out.as_dict()
     assert d["lifted"] is True and "frames" not in d
+    # the replay is what physics measured: joint angles up to the end, the object carried up
+    rp = out.replay
+    assert np.all(np.diff(rp.t) > 0) and np.diff(rp.t).mean() == pytest.approx(1.0 / REPLAY_HZ, rel=0.05)
+    assert rp.q.shape == (len(rp.t), world.model.n) and rp.object_motion.shape == (len(rp.t), 4, 4)
+    assert np.allclose(rp.q[-1], out.q_final, atol=0.02)
+    R = rp.object_motion[:, :3, :3]
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-6)
+    com = np.asarray(world.object_mesh.center_mass)
+    at = rp.object_motion[:, :3, :3] @ com + rp.object_motion[:, :3, 3]
+    assert np.linalg.norm(at[0] - com) < 0.01  # where it was loaded (less the rest gap)
+    assert at[-1, 2] - at[0, 2] == pytest.approx(out.lift_height_m, abs=0.01)
+    assert [rp.phase_at(t) for t in (0.0, out.phases["grip"] - 0.01, out.phases["hold"])] == ["settle", "grip", "hold"]
 
 
 @pytest.mark.slow

@@ -95,3 +95,27 @@ def test_no_pyplot_state(result, tmp_path):
         assert plt.get_fignums() == []
 
 
+
+
+def test_execution_captions_name_the_phase_and_time():
+    from toolkit.viz import execution_captions
+
+    caps = execution_captions([0.1, 0.3, 2.0, 9.0], {"settle": 0.3, "approach": 2.5, "lift": 4.0})
+    assert caps == ["settle  t = 0.10 s", "settle  t = 0.30 s", "approach  t = 2.00 s", "lift  t = 9.00 s"]
+
+
+def test_gif_frames_carry_their_captions(tmp_path):
+    from PIL import Image
+
+    from toolkit.errors import InputError
+    from toolkit.viz import write_gif
+
+    frames = [np.full((480, 640, 3), 255, np.uint8) for _ in range(3)]
+    path = write_gif(frames, tmp_path / "x.gif", captions=["a  t = 0.00 s", "b  t = 0.10 s", "c  t = 0.20 s"])
+    im = Image.open(path)
+    assert im.size == (640, 480) and im.n_frames == 3
+    band = np.asarray(im.convert("RGB"))[:16, :60]
+    assert (band < 60).mean() > 0.3 and (band > 200).any()  # dark band with white text
+    assert (np.asarray(im.convert("RGB"))[200:] == 255).all()  # the picture itself untouched
+    with pytest.raises(InputError, match="2 captions for 3 frames"):
+        write_gif(frames, tmp_path / "y.gif", captions=["a", "b"])

@@ -210,7 +210,7 @@ class _Query:
                 trip = self.contacts.triplets(cloud, sets, sampler, r_dir, rng_sampler)
                 s_before = sc.search_s
                 gen = self.contacts.candidates(cloud, trip, axis, sc, deadline, self.exclusion)
-                trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets)
+                trace = SearchTrace(cloud, axis, ap.origin, r_dir, sets, trip)
                 if res.trace is None or res.grasp is None:
                     res.trace = trace
                 for grasp in gen:
@@ -367,8 +367,10 @@ class _Query:
         ex = out.execution
         self.stop = True
         self.frames = list(ex.frames)
+        self.result.frame_times = list(ex.frame_times)
         res.holding_torque_nm = out.holding_torque_nm
         res.realtime_factor = float(ex.realtime_factor)
+        res.replay = ex.replay
         res.execution = {
             "controller": self.execute.controller.strategy_name,
             "lifted": bool(ex.lifted),

@@ -53,6 +53,8 @@ class SearchTrace:
     origin: np.ndarray  # (3,) barycenter O
     robot_direction: np.ndarray  # (3,) unit, towards the robot, orthogonal to a
     slices: dict  # "right"/"left" -> contacts.types.SliceSet
+    #: "right"/"left" -> the triplets sampled per level (toolkit.stages.contacts.LazyTriplets)
+    triplets: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -78,6 +80,7 @@ class GraspResult:
     counts: dict[str, int] = field(default_factory=dict)
     trace: SearchTrace | None = None
     frames: list = field(default_factory=list, repr=False)  # RGB frames of the execution (record=True)
+    frame_times: list = field(default_factory=list, repr=False)  # their simulated times (s)
     notes: dict[str, str] = field(default_factory=dict)  # per stage, why it ended as it did (not in the JSON)
     #: the least finger-joint torque (N m) with which the executed grasp carries the object's
     #: weight (toolkit.robot.grip.holding_torque; not in the JSON), None when not executed
@@ -88,6 +91,9 @@ class GraspResult:
     #: simulated seconds per wall-clock second of the execution, rendering excluded (not in
     #: the JSON), None when not executed
     realtime_factor: float | None = None
+    #: the execution as physics measured it (toolkit.robot.physics.Replay; not in the JSON),
+    #: None when not executed
+    replay: Any = field(default=None, repr=False)
 
     def __repr__(self) -> str:
         """One line a user can read: what was asked, how far it got and the figures that say so

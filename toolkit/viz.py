@@ -450,7 +450,8 @@ VIEWS = (  # (eye offset from the object, title): from the robot's side, from ab
 
 def render_grasp(mesh, q: np.ndarray, path: str | Path, width: int = 480, height: int = 400) -> Path:
     """Render the robot at joint values ``q`` (RobotModel order) with the object ``mesh``
-    (world coordinates) and its table, from three sides, into one PNG."""
+    (world coordinates) and its table, from three sides side by side, each captioned with its
+    view (:data:`VIEWS`), into one PNG."""
     import pybullet as p
     from PIL import Image
 
@@ -466,25 +467,60 @@ def render_grasp(mesh, q: np.ndarray, path: str | Path, width: int = 480, height
         p.createMultiBody(0, -1, vis, **k)
         w.set_q(np.asarray(q, float))
         c = np.asarray(mesh.bounds, float).mean(axis=0)
-        imgs = [w.render(width, height, eye=(c + off).tolist(), target=c.tolist(), fov=50) for off, _ in VIEWS]
+        imgs = [_captioned(Image.fromarray(w.render(width, height, eye=(c + off).tolist(), target=c.tolist(), fov=50)),
+                           title) for off, title in VIEWS]
     path = Path(path)
-    Image.fromarray(np.hstack(imgs)).save(path)
+    Image.fromarray(np.hstack([np.asarray(im) for im in imgs])).save(path)
     return path
 
 
-def write_gif(frames, path: str | Path, fps: float = 10.0) -> Path:
-    """An animated GIF of ``frames`` ((h, w, 3) uint8 arrays) at ``fps``, looping; parent
-    directories are created.  Returns the path."""
+def write_gif(frames, path: str | Path, fps: float = 10.0, captions: list[str] | None = None) -> Path:
+    """An animated GIF of ``frames`` ((h, w, 3) uint8 arrays) at ``fps``, looping, each with its
+    caption (e.g. the phase and time, :func:`execution_captions`) written in its top left corner;
+    parent directories are created.  Returns the path."""
     from PIL import Image
 
     frames = list(frames)
     if not frames:
         raise InputError("write_gif: no frames")
+    if captions is not None and len(captions) != len(frames):
+        raise InputError(f"write_gif: {len(captions)} captions for {len(frames)} frames")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     imgs = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    if captions is not None:
+        imgs = [_captioned(im, c) for im, c in zip(imgs, captions)]
     imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=max(20, int(round(1000.0 / fps))), loop=0)
     return path
+
+
+def execution_captions(times, phases: dict[str, float]) -> list[str]:
+    """``"<phase>  t = 1.23 s"`` for each simulated time, ``phases`` the end time of each phase
+    (``Replay.phases``)."""
+    ends = list(phases.items())
+    out = []
+    for t in times:
+        name = next((n for n, end in ends if t <= end + 1e-9), ends[-1][0] if ends else "")
+        out.append(f"{name}  t = {t:.2f} s")
+    return out
+
+
+def _captioned(img, text: str):
+    """``img`` with ``text`` on a dark band at its top (a font scaled to the frame height)."""
+    from PIL import ImageDraw, ImageFont
+
+    img = img.convert("RGB")
+    size = max(10, img.height // 24)
+    try:
+        font = ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: one bitmap size
+        font = ImageFont.load_default()
+    d = ImageDraw.Draw(img)
+    x0, y0, x1, y1 = d.textbbox((0, 0), text, font=font)
+    pad = size // 3
+    d.rectangle([0, 0, x1 - x0 + 3 * pad, y1 - y0 + 3 * pad], fill=(25, 25, 25))
+    d.text((pad - x0 + pad // 2, pad - y0 + pad // 2), text, fill=(255, 255, 255), font=font)
+    return img
 
 
 def write_frames(frames, out_dir: str | Path, prefix: str = "frame") -> list[Path]:

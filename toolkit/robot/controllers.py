@@ -103,8 +103,8 @@ class ControllerConfig(StrategyConfig):
     disturbance_s: float = Field(0.5, gt=0, le=10, description="each push lasts this long")
     # recording (record=True)
     fps: float = Field(10.0, gt=0, le=60, description="frames per simulated second")
-    frame_width: int = Field(320, ge=16, le=1920)
-    frame_height: int = Field(240, ge=16, le=1080)
+    frame_width: int = Field(640, ge=16, le=1920)
+    frame_height: int = Field(480, ge=16, le=1080)
     camera_offset_m: list[float] = Field(
         [0.0, 0.9, 0.25], min_length=3, max_length=3,
         description="camera position relative to the object's rest position (world axes), looking at it",

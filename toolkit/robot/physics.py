@@ -112,7 +112,9 @@ class ExecutionResult:
     ``wall_time_s`` (whole call), ``render_time_s``; ``realtime_factor`` = simulated time / wall
     time without rendering; ``cpu_time_s``: processor time of the call (a machine shared with
     other work stretches the wall time, not this); ``phases``: simulated time at the end of each phase; ``frames``: RGB
-    images (only with ``record=True``); ``q_final``: measured joint angles at the end.
+    images (only with ``record=True``); ``q_final``: measured joint angles at the end;
+    ``frame_times``: the simulated time of each frame; ``replay``: the measured joint angles and
+    object pose over the run (:class:`Replay`).
     """
 
     lifted: bool
@@ -138,6 +140,8 @@ class ExecutionResult:
     frames: list[np.ndarray] = field(default_factory=list, repr=False)
     q_final: np.ndarray | None = field(default=None, repr=False)
     failure: Failure | None = None
+    replay: "Replay | None" = field(default=None, repr=False)
+    frame_times: list[float] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary (no frames, no q)."""
@@ -164,6 +168,33 @@ class ExecutionResult:
             "phases": {k: round(float(v), 4) for k, v in self.phases.items()},
             "disturbance": self.disturbance,
         }
+
+
+@dataclass(frozen=True)
+class Replay:
+    """What physics measured during one execution, :data:`REPLAY_HZ` samples per simulated
+    second (for replaying it, e.g. in ``toolkit view``).
+
+    ``t``: (k,) simulated seconds; ``q``: (k, n) joint angles (``model.joint_names`` order);
+    ``object_motion``: (k, 4, 4) rigid motions of the object relative to where it was loaded (a
+    point ``x`` of the world-placed mesh is at ``T[:3, :3] @ x + T[:3, 3]`` at sample i);
+    ``phases``: simulated time at the end of each phase (as ``ExecutionResult.phases``)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    object_motion: np.ndarray
+    phases: dict[str, float]
+
+    def phase_at(self, t: float) -> str:
+        """The phase simulated time ``t`` is in (the last one past its end)."""
+        for name, end in self.phases.items():
+            if t <= end + 1e-9:
+                return name
+        return next(reversed(self.phases), "")
+
+
+#: samples of the replay per simulated second
+REPLAY_HZ = 30.0
 
 
 # ------------------------------------------------------------------------------------ timing
@@ -293,8 +324,13 @@ class PhysicsRun:
         self.mu = float(friction)
         self.record = record
         self.frames: list[np.ndarray] = []
+        self.frame_t: list[float] = []  # simulated time of each frame
+        self.samples: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, q, object motion)
+        self.sample_every = max(1, int(round(1.0 / (REPLAY_HZ * cfg.timestep_s))))
         self.render_s = 0.0
         self.steps = 0
+        self.realtime = bool(getattr(world, "gui", False))  # PyBullet's window: paced to the wall clock
+        self.wall0: float | None = None
         self.frame_every = max(1, int(round(1.0 / (cfg.fps * cfg.timestep_s))))
         self.visual: int | None = None
         self.model = world.model
@@ -338,6 +374,8 @@ class PhysicsRun:
                              linearDamping=0.0, angularDamping=0.0, frictionAnchor=0, **k)
         w.reset_dynamic_object()
         self.rest_com = np.array(p.getBasePositionAndOrientation(body, **k)[0])
+        # the mesh as loaded is where the body is now: motions are taken relative to this pose
+        self.loaded_pose = self.object_pose()
         if w.support_top_z is not None:
             # rest the body's lowest point on the support (the decomposition's hulls do not reach
             # exactly as low as the mesh): no drop, no bounce
@@ -429,11 +467,34 @@ class PhysicsRun:
         )
 
     def step(self) -> None:
+        if self.realtime:  # someone is watching: no faster than real time
+            if self.wall0 is None:
+                self.wall0 = time.perf_counter()
+            ahead = self.t - (time.perf_counter() - self.wall0)
+            if ahead > 0:
+                time.sleep(ahead)
         p.stepSimulation(**self.k)
         self.w.forget_q()  # the joints have moved: the next set_q writes all of them
         self.steps += 1
+        if self.steps % self.sample_every == 0:
+            self.sample()
         if self.record and self.steps % self.frame_every == 0:
             self.snapshot()
+
+    def sample(self) -> None:
+        pos, R = self.object_pose()
+        p0, R0 = self.loaded_pose
+        T = np.eye(4)
+        T[:3, :3] = R @ R0.T
+        T[:3, 3] = pos - T[:3, :3] @ p0
+        self.samples.append((self.t, self.joint_q(), T))
+
+    def replay(self, phases: dict[str, float]) -> Replay:
+        if not self.samples:
+            n = self.model.n
+            return Replay(np.zeros(0), np.zeros((0, n)), np.zeros((0, 4, 4)), dict(phases))
+        t, q, T = zip(*self.samples)
+        return Replay(np.array(t), np.array(q), np.array(T), dict(phases))
 
     def snapshot(self) -> None:
         t = time.perf_counter()
@@ -442,6 +503,7 @@ class PhysicsRun:
             p.resetBasePositionAndOrientation(self.visual, pos, orn, **self.k)
         target = self.rest_com
         eye = target + np.asarray(self.cfg.camera_offset_m)
+        self.frame_t.append(self.t)
         self.frames.append(self.w.render(self.cfg.frame_width, self.cfg.frame_height, eye=tuple(eye),
                                          target=tuple(target), fov=self.cfg.camera_fov_deg))
         self.render_s += time.perf_counter() - t
@@ -692,4 +754,6 @@ def execute_grasp(
         frames=s.frames,
         q_final=q_final,
         failure=failure,
+        replay=s.replay(phases),
+        frame_times=s.frame_t,
     )

@@ -93,11 +93,13 @@ class World:
     """One PyBullet DIRECT session with the robot (fixed base), optionally an object and a support.
 
     ``World(model=None, visuals=False)``: ``visuals=True`` loads the visual meshes (needed only for
-    :meth:`render`; it makes loading much slower).  Use as a context manager or call
-    :meth:`close` (idempotent).
+    :meth:`render`; it makes loading much slower); ``gui=True`` opens PyBullet's own window
+    instead of a DIRECT session (a display is needed; one per process; visuals are loaded).  Use
+    as a context manager or call :meth:`close` (idempotent).
     """
 
-    def __init__(self, model: RobotModel | None = None, *, visuals: bool = False, urdf: Path | str | None = None):
+    def __init__(self, model: RobotModel | None = None, *, visuals: bool = False, urdf: Path | str | None = None,
+                 gui: bool = False):
         self.model = model if model is not None else load_robot_model()
         self._cid = -1
         urdf_path = resolved_urdf(urdf if urdf is not None else self.model.urdf)
@@ -118,11 +120,17 @@ class World:
         self._state_q: np.ndarray | None = None  # the q the link states are of; None: read PyBullet's
         self._fk = None  # (tables, buffer) of kernels.link_states, None if it disagrees with PyBullet
         self._hulls = None  # LinkHulls: the links' exact shapes for certifying self pairs
-        self._cid = p.connect(p.DIRECT)
+        self.gui = bool(gui)
+        self._cid = p.connect(p.GUI if gui else p.DIRECT)
         if self._cid < 0:
-            raise ToolkitError("pybullet: could not open a DIRECT client")
+            raise ToolkitError("pybullet: could not open its GUI (is there a display?)" if gui
+                               else "pybullet: could not open a DIRECT client")
         self._k = {"physicsClientId": self._cid}
         try:
+            if gui:
+                visuals = True
+                p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, **self._k)
+                p.resetDebugVisualizerCamera(1.1, 180.0, -35.0, [0.0, 0.5, 0.35], **self._k)
             flags = p.URDF_USE_IMPLICIT_CYLINDER | (0 if visuals else p.URDF_IGNORE_VISUAL_SHAPES)
             self._body = p.loadURDF(str(urdf_path), useFixedBase=True, flags=flags, **self._k)
             self._index_joints()

@@ -45,6 +45,10 @@ class LazyTriplets:
     def n_triplets(self) -> int:
         return sum(len(t) for t in self._levels.values())
 
+    def sampled(self) -> dict[int, object]:
+        """The levels sampled so far: level -> Triplets (read-only; sampling nothing)."""
+        return dict(self._levels)
+
 
 class ContactStage:
     """The contact-level strategies of a pipeline, built for one query.

@@ -43,13 +43,16 @@ class QueryState:
 class Session:
     """The PyBullet world, the robot's kinematics and the query's caches (module docstring).
 
-    ``visuals``: load the robot's visual meshes (needed only to render; much slower to build)."""
+    ``visuals``: load the robot's visual meshes (needed only to render; much slower to build);
+    ``gui``: the world is PyBullet's GUI window (a display is needed), and executions run at real
+    time in it."""
 
-    def __init__(self, *, visuals: bool = False, model: RobotModel | None = None):
+    def __init__(self, *, visuals: bool = False, model: RobotModel | None = None, gui: bool = False):
         self.model = model or load_robot_model()
         self.kin = load_kinematics()
         self.joints = RobotJoints.create(self.model, self.kin)
-        self.visuals = visuals
+        self.visuals = visuals or gui
+        self.gui = gui
         self._world = None
         self._ik_world: IKWorld | None = None
         self._mesh_key: str | None = None
@@ -74,7 +77,7 @@ class Session:
             if w is not None:
                 w.close()
             self.visuals = self.visuals or record
-            w = self._world = World(self.model, visuals=self.visuals)
+            w = self._world = World(self.model, visuals=self.visuals, gui=self.gui)
             self._ik_world = IKWorld.create(w, self.model, self.kin)
             self._mesh_key = None
         key = mesh_hash(obj.mesh)
@@ -99,6 +102,14 @@ class Session:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    @property
+    def window_open(self) -> bool:
+        """With ``gui``: PyBullet's window is still open (the user has not closed it)."""
+        import pybullet as p
+
+        w = self._world
+        return bool(self.gui and w is not None and not w.closed and p.isConnected(physicsClientId=w.client))
 
     # ------------------------------------------------------------------ what the stages use
     @property
