@@ -58,7 +58,8 @@ def test_the_wheel_ships_the_data_folders(wheel):
     requires = zipfile.ZipFile(wheel).read(meta).decode()
     assert "Requires-Dist: vhacdx" in requires  # the execute stage's convex decomposition
     assert "Requires-Dist: trimesh[easy]" in requires  # rtree for closest points, which yourdfpy brought before
-    assert 'yourdfpy>=0.0.56; extra == "test"' in requires  # only the tests load the URDF with it
+    assert "Requires-Dist: viser" in requires and "Requires-Dist: yourdfpy" in requires  # toolkit view
+    assert 'playwright>=1.40; extra == "test"' in requires  # only the viewer's browser tests drive a browser
 
 
 # Imports toolkit from the unpacked wheel, never from the checkout: the editable install's

@@ -8,6 +8,7 @@ Python API mirroring the CLI::
     print(result.to_json()["grasp"]["quality"])
 
 ``stages`` defaults to ``execute`` (every stage, physics included), as ``toolkit grasp`` does.
+``toolkit.show(result)`` shows a result in the web viewer (embedded in a notebook).
 """
 
 from .errors import ConfigError, InputError, ToolkitError
@@ -32,6 +33,10 @@ def __getattr__(name):  # lazy: `import toolkit` stays cheap for the CLI
         from . import objects
 
         return objects.load_object
+    if name == "show":
+        from .viewer import show
+
+        return show
     raise AttributeError(name)
 
 
@@ -39,4 +44,5 @@ def __dir__():
     return sorted(set(globals()) | set(__all__))
 
 
-__all__ = ["ConfigError", "InputError", "ToolkitError", "run_query", "resolve_pipeline", "Pipeline", "Session", "load_object"]
+__all__ = ["ConfigError", "InputError", "ToolkitError", "run_query", "resolve_pipeline", "Pipeline", "Session", "load_object",
+           "show"]

@@ -168,15 +168,21 @@ def grasp(
     cloud: Optional[str] = typer.Option(None, "--cloud", help="surface (mesh sampling) or scan (synthetic depth camera)",
                                         autocompletion=_completion(_cloud_names)),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON (schema toolkit.grasp/1)"),
-    out: Optional[Path] = typer.Option(None, "--out", help="directory for pictures of the result"),
+    out: Optional[Path] = typer.Option(None, "--out", help="directory for pictures of the result, and the result (JSON and "
+                                       "its execution's replay) for toolkit view"),
     progress: Optional[bool] = typer.Option(
         None, "--progress/--no-progress", help="a line on stderr as each stage passes (default: when stderr is a terminal)"
     ),
+    gui: bool = typer.Option(False, "--gui", help="run the robot stages in PyBullet's own window (needs a display; "
+                             "the execution runs at real time; close the window to finish)"),
 ) -> None:
     """One bimanual grasp query on one object."""
     from .errors import ToolkitError
 
+    if gui and not _has_display():
+        _fail("--gui: no display here (DISPLAY is not set); toolkit view shows a query in a browser instead")
     code = 0
+    session = None
     with stdout_to_stderr(as_json):
         try:
             from .objects import load_object
@@ -216,13 +222,19 @@ def grasp(
             if progress is None:
                 progress = sys.stderr.isatty()
             say = (lambda line: typer.echo(line, err=True)) if progress else None
-            result = run_query(obj, pipe, seed=seed, stages=st, record=out is not None, progress=say)
+            if gui:
+                from .stages.session import Session
+
+                session = Session(gui=True)
+            result = run_query(obj, pipe, seed=seed, stages=st, record=out is not None, progress=say, session=session)
             if out is not None:
                 _write_pictures(result, obj, seed, out)
         except InputError as e:
             _fail(str(e))
         except ToolkitError as e:  # a valid query the toolkit could not serve
             _fail(str(e))
+        if session is not None:
+            _wait_for_window(session)
         doc = result.to_json()
         code = 0 if result.success else 1
     if as_json:
@@ -232,17 +244,45 @@ def grasp(
     raise typer.Exit(code)
 
 
+def _has_display() -> bool:
+    """PyBullet's GUI can open here: a display on Linux, always elsewhere."""
+    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _wait_for_window(session) -> None:
+    """--gui: keep PyBullet's window (the robot where the query left it) until it is closed."""
+    import time
+
+    typer.echo("close the PyBullet window (or press Ctrl-C) to finish", err=True)
+    try:
+        while session.window_open:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    session.close()
+
+
 def _write_pictures(result, obj, seed: int, out: Path) -> None:
-    """--out: the contacts (Fig. 6), the robot at the grasp (Fig. 7) and the execution (GIF)."""
-    from .viz import plot_contacts, render_grasp, write_gif
+    """--out: the contacts (Fig. 6), the robot at the grasp (Fig. 7), the execution (GIF), and the
+    result with its replay (``toolkit view OUT/<stem>.json``)."""
+    from .viewer.scene import REPLAY_SUFFIX, save_replay
+    from .viz import execution_captions, plot_contacts, render_grasp, write_gif
 
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{result.object_name}_seed{seed}"
-    written = [plot_contacts(result, out / f"{stem}_contacts.png")]
+    doc = result.to_json()
+    if not Path(doc["object"]["source"]).is_absolute() and Path(doc["object"]["source"]).exists():
+        doc["object"]["source"] = str(Path(doc["object"]["source"]).resolve())  # found from anywhere
+    (out / f"{stem}.json").write_text(json.dumps(doc, indent=2))
+    written = [out / f"{stem}.json"]
+    if result.replay is not None:
+        written.append(save_replay(result.replay, out / f"{stem}{REPLAY_SUFFIX}"))
+    written.append(plot_contacts(result, out / f"{stem}_contacts.png"))
     if result.ik is not None and obj.mesh is not None:
         written.append(render_grasp(obj.mesh, np.asarray(result.ik["q"]), out / f"{stem}_robot.png"))
     if result.frames:
-        written.append(write_gif(result.frames, out / f"{stem}_execution.gif"))
+        caps = execution_captions(result.frame_times, result.replay.phases) if result.replay is not None else None
+        written.append(write_gif(result.frames, out / f"{stem}_execution.gif", captions=caps))
     for f in written:
         typer.echo(f"wrote {f}", err=True)
 
@@ -407,6 +447,27 @@ def bench_plan(
     _emit(rows, as_json, f"plan stage, {what} ({seeds} seeds per object{', executed' if execute else ''})")
 
 
+@bench_app.command("view")
+def bench_view(
+    object: str = typer.Option("rugbyball", "--object", help="catalog name or file the viewer opens"),
+    starts: int = typer.Option(3, min=1, help="cold starts of toolkit view"),
+    browser: bool = typer.Option(True, "--browser/--no-browser", help="also time the page in headless chromium"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """The viewer: seconds from toolkit view OBJECT to the contacts drawn (and shown in a browser),
+    and the server's milliseconds per frame when a path is scrubbed."""
+    from .errors import ToolkitError
+
+    with stdout_to_stderr(as_json):
+        try:
+            from .viewer.bench import bench_view as run
+
+            rows = run(object, starts, browser)
+        except ToolkitError as e:
+            _fail(str(e))
+    _emit(rows, as_json, "toolkit view")
+
+
 @bench_app.command("e2e")
 def bench_e2e(
     objects: str = typer.Option("all", help="catalog names, comma separated, 'all' or 'none'"),
@@ -550,6 +611,43 @@ def validate_experiment_cmd(
         except ToolkitError as e:
             _fail(str(e))
     typer.echo(exp.summary())
+
+
+@app.command("view")
+def view_cmd(
+    target: Optional[str] = typer.Argument(
+        None, help="an object (catalog name or file), a result file (toolkit grasp --json or --out) or a results folder "
+        "(toolkit run)"),
+    host: str = typer.Option("127.0.0.1", "--host", help="address to listen on (0.0.0.0 exposes the viewer to the network)"),
+    port: int = typer.Option(8080, "--port", help="port to listen on"),
+    scale: Optional[float] = typer.Option(None, "--scale", help="multiply file coordinates (0.001 for mm)"),
+) -> None:
+    """Local interactive 3-D viewer: run queries, look at contacts, paths and executions, open trials."""
+    import signal
+    import threading
+
+    from .errors import ToolkitError
+
+    if not 0 < port < 65536:
+        _fail(f"--port {port}: expected 1-65535")
+    with stdout_to_stderr(True):
+        try:
+            from .viewer import serve, target_of
+
+            viewer = serve(target_of(target, scale), host=host, port=port, scale=scale,
+                           log=lambda line: typer.echo(line, err=True))
+        except ToolkitError as e:
+            _fail(str(e))
+    typer.echo(f"toolkit view: {viewer.url} (Ctrl-C stops it)", err=True)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    try:
+        while not done.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    viewer.close()
+    raise typer.Exit(0)
 
 
 def main() -> None:
