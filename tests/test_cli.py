@@ -248,3 +248,22 @@ def test_the_shell_completes_strategy_names_and_stages():
     assert complete("toolkit grasp rugbyball --sampler ", 4) == FAMILIES["sampler"].names()
     assert complete("toolkit grasp rugbyball --ik an", 4) == ["analytic"]
     assert complete("toolkit grasp rugbyball --stages ", 4) == ["contacts", "ik", "plan", "execute"]
+
+
+def test_camera_places_the_scan_and_a_bad_camera_is_one_line():
+    """--camera X,Y,Z: the scan is taken from there (its points face that camera); a malformed
+    value or a camera with --cloud surface is exit 2 naming the option."""
+    from toolkit.objects import CloudConfig, load_object, make_cloud
+
+    obj = load_object("rugbyball", position=np.array([0.0, 0.55, 0.3]))
+    for cam in ([0.0, -0.2, 1.0], [0.9, 0.55, 0.35]):
+        pts, _normals, viewpoint = make_cloud(obj, CloudConfig(name="scan", camera_m=cam, complete="none", min_extent_m=0.0), np.random.default_rng(0))
+        assert np.allclose(viewpoint, cam)
+        _, _, tri = obj.mesh.nearest.on_surface(pts)
+        facing = ((np.asarray(cam) - pts) * obj.mesh.face_normals[tri]).sum(axis=1) > 0  # the faces cam sees
+        assert facing.mean() > 0.95, (cam, facing.mean())
+    p = run("grasp", "rugbyball", "--camera", "0,0.9,0.5", "--stages", "contacts", "--json")
+    assert p.returncode in (0, 1), p.stderr
+    assert json.loads(p.stdout)["object"]["n_points"] > 0
+    assert_clean_error(run("grasp", "rugbyball", "--camera", "1,2"), "--camera: expected X,Y,Z")
+    assert_clean_error(run("grasp", "rugbyball", "--camera", "0,1,1", "--cloud", "surface"), "--camera")

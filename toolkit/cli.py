@@ -167,6 +167,8 @@ def grasp(
     ),
     cloud: Optional[str] = typer.Option(None, "--cloud", help="surface (mesh sampling) or scan (synthetic depth camera)",
                                         autocompletion=_completion(_cloud_names)),
+    camera: Optional[str] = typer.Option(None, "--camera", help="X,Y,Z: the synthetic scan's camera position in the world "
+                                         "(metres; implies --cloud scan)"),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON (schema toolkit.grasp/1)"),
     out: Optional[Path] = typer.Option(None, "--out", help="directory for pictures of the result, and the result (JSON and "
                                        "its execution's replay) for toolkit view"),
@@ -200,12 +202,17 @@ def grasp(
                 if not isinstance(raw, dict):
                     _fail(f"{config}: pipeline: expected a mapping")
             raw = dict(raw)
-            if points is not None or cloud is not None:
+            if points is not None or cloud is not None or camera is not None:
                 c = dict(raw.get("cloud") or {})
                 if points is not None:
                     c["points"] = points
                 if cloud is not None:
                     c["name"] = cloud
+                if camera is not None:
+                    if cloud not in (None, "scan"):
+                        _fail(f"--camera: a viewpoint of a scan, not of --cloud {cloud}")
+                    c["name"] = "scan"
+                    c["camera_m"] = _xyz(camera, "--camera")
                 raw["cloud"] = c
             pipe = resolve_pipeline(raw, where=f"{config}:pipeline" if config else "pipeline")
             for fam, name in (
@@ -242,6 +249,17 @@ def grasp(
     else:
         _print_summary(doc, result.notes)
     raise typer.Exit(code)
+
+
+def _xyz(text: str, option: str) -> list[float]:
+    """``"x,y,z"`` as three finite floats, else exit 2 naming the option."""
+    try:
+        v = [float(s) for s in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3 or not all(np.isfinite(v)):
+        _fail(f"{option}: expected X,Y,Z (three numbers in metres, comma separated), got {text!r}")
+    return v
 
 
 def _has_display() -> bool:

@@ -77,6 +77,11 @@ class CloudConfig(StrategyConfig):
         [0.0, -0.7, 0.6], min_length=3, max_length=3,
         description="scan: camera position relative to the object centre (world axes; default: above the robot)",
     )
+    camera_m: list[float] | None = Field(
+        None, min_length=3, max_length=3,
+        description="scan: camera position in the world frame (toolkit grasp --camera X,Y,Z); null: camera_offset_m "
+        "from the object centre",
+    )
     complete: Literal["none", "mirror"] = Field(
         "mirror", description="scan: complete the hidden side by mirror symmetry, or search the visible part only"
     )
@@ -255,7 +260,7 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
         from .scan import synthetic_scan
 
         centre = obj.position
-        cam = centre + np.asarray(cfg.camera_offset_m, float)
+        cam = np.asarray(cfg.camera_m, float) if cfg.camera_m is not None else centre + np.asarray(cfg.camera_offset_m, float)
         scan = synthetic_scan(obj.mesh, cam, centre, rng, noise=cfg.scan_noise)
         pts, viewpoint = scan.points, scan.viewpoint
     elif obj.mesh is not None:

@@ -149,6 +149,7 @@ class Viewer:
             self.w_show_cones = gui.add_checkbox("friction cones", True)
             self.w_show_robot = gui.add_checkbox("robot", True)
             self.w_level = gui.add_slider("triplets of level", -1, 20, 1, -1, hint="-1: none; the triplets sampled at this slice level")
+            self.w_levels_note = gui.add_markdown("")
             for w in (self.w_show_mesh, self.w_show_cloud, self.w_show_normals, self.w_show_cones, self.w_level):
                 w.on_update(lambda _e: self._redraw())
             self.w_show_robot.on_update(lambda _e: self._robot_visible())
@@ -302,6 +303,9 @@ class Viewer:
             top = max([lv for side in scene.levels.values() for lv, _ in side], default=0)
             self.w_level.max = max(top, 1)
             self.w_level.value = min(int(self.w_level.value), top)
+            sampled = {s: sorted(t) for s, t in scene.triplets.items() if t}
+            self.w_levels_note.content = "" if not sampled else "triplets sampled at levels " + "; ".join(
+                f"{s} {', '.join(map(str, lv))}" for s, lv in sampled.items())
             self.w_path.disabled = self.w_path_play.disabled = scene.waypoints is None
             n = self._n_replay()
             self.w_exec.disabled = self.w_exec_play.disabled = n == 0
