@@ -290,3 +290,40 @@ def test_show_puts_a_result_in_one_kept_viewer(contacts_result):
     finally:
         if "viewer" in _SHOWN:
             _SHOWN.pop("viewer").close()
+
+
+def test_the_viewer_reports_bad_values_and_failed_queries_and_keeps_serving(tmp_path):
+    """A parameter out of its bounds is the command line's one-line message in the status; a
+    query that raises (an object too small for two hands) too; then a good query runs."""
+    import trimesh
+
+    from toolkit.viewer import serve
+
+    small = tmp_path / "small_box.stl"
+    trimesh.creation.box((0.05, 0.05, 0.05)).export(small)
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    v = serve(None, port=port, robot=False)
+    try:
+        _folder, dd, fields = v.families["sampler"]
+        dd.value = "random"
+        v._strategy_changed("sampler")
+        nmax = next(f for f in v.families["sampler"][2] if f.key == "nmax")
+        nmax.handle.value = -5
+        assert v.run() is None
+        assert v.w_status.content.startswith("**error**") and "sampler.nmax" in v.w_status.content
+        assert "\n" not in v.w_status.content and not v.w_run.disabled
+        nmax.handle.value = 50
+        v.w_object.options = [str(small), *v.objects]
+        v.w_object.value = str(small)  # 5 cm across: refused by the cloud stage
+        v.run(stage="contacts").result(timeout=120)
+        assert "**error**" in v.w_status.content and "two-hand grasp" in v.w_status.content, v.w_status.content
+        assert not v.w_run.disabled
+        v.w_object.value = "rugbyball"
+        res = v.run(stage="contacts").result(timeout=120)
+        assert res is not None and res.success and v.scene.name == "rugbyball" and v.queries == 2
+        assert "success" in v.w_status.content
+    finally:
+        v.close()
