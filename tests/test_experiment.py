@@ -399,7 +399,9 @@ def test_an_exception_inside_run_query_becomes_a_crash_row(tmp_path, monkeypatch
     assert len(read_rows(tmp_path / "out" / "trials.csv")) == 3 and (tmp_path / "out" / "report.md").exists()
 
 
-def test_point_cloud_objects_need_stages_contacts(tmp_path):
+def test_point_cloud_objects_may_run_the_robot_stages(tmp_path):
+    """A cloud file gets its collision model from the reconstruction family; a flat one is
+    refused when the file is validated."""
     from toolkit.errors import ConfigError
     from toolkit.experiment import build_experiment
 
@@ -407,8 +409,11 @@ def test_point_cloud_objects_need_stages_contacts(tmp_path):
     np.save(tmp_path / "ball.npy", 0.15 * u / np.linalg.norm(u, axis=1, keepdims=True))
     raw = {**BASE, "objects": ["ball.npy"]}
     assert build_experiment(raw, tmp_path / "c.yaml").objects[0].label == "ball"
-    with pytest.raises(ConfigError, match=r"c.yaml:objects\[0\]: 'ball.npy' is a point cloud; stage ik needs a mesh"):
-        build_experiment({**raw, "stages": "ik"}, tmp_path / "c.yaml")
+    exp = build_experiment({**raw, "stages": "ik", "pipeline": {"reconstruction": {"name": "poisson"}}}, tmp_path / "c.yaml")
+    assert exp.variants[0].config()["reconstruction"]["name"] == "poisson"
+    np.save(tmp_path / "flat.npy", np.c_[u[:, :2], np.zeros(len(u))])
+    with pytest.raises(ConfigError, match=r"c.yaml:objects\[0\]: .*flat.npy: the points are flat"):
+        build_experiment({**raw, "objects": ["flat.npy"], "stages": "ik"}, tmp_path / "c.yaml")
 
 
 # ----------------------------------------------------------------------------- executors

@@ -87,8 +87,12 @@ def estimate_normals(
     k: int = 12,
     reference_normals: np.ndarray | None = None,
     viewpoint: np.ndarray | None = None,
-) -> np.ndarray:
-    """Least-squares plane-fit normals over the ``k`` nearest neighbours (open3d), oriented outward.
+    radius_m: float | None = None,
+    with_variation: bool = False,
+):
+    """Least-squares plane-fit normals over the ``k`` nearest neighbours (open3d), oriented outward;
+    with ``radius_m``, over the neighbours within that radius instead (:func:`radius_normals`), and
+    with ``with_variation`` the fit's surface variation too: returns (normals, variation).
 
     Orientation, in order of preference:
     ``reference_normals`` (n,3): flip each normal to agree with it (mesh face normals);
@@ -98,16 +102,13 @@ def estimate_normals(
     """
     o3d = open3d()
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=int(k)))
-    n = np.asarray(pc.normals)
-    if reference_normals is not None:
-        sign = np.sign((n * reference_normals).sum(axis=1))
-    elif viewpoint is not None:
-        sign = np.sign(((np.asarray(viewpoint) - points) * n).sum(axis=1))
+    variation = None
+    if radius_m is not None and radius_m > 0:
+        n, variation = radius_normals(points, radius_m)
     else:
-        sign = np.sign(((points - points.mean(axis=0)) * n).sum(axis=1))
-    sign[sign == 0] = 1.0
-    n = n * sign[:, None]
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=int(k)))
+        n = np.asarray(pc.normals)
+    n = orient_normals(points, n, reference_normals, viewpoint)
     if reference_normals is None and viewpoint is None:
         pc.normals = o3d.utility.Vector3dVector(n)
         try:
@@ -121,7 +122,43 @@ def estimate_normals(
             pass
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     norm[norm == 0] = 1.0
+    if with_variation:
+        if variation is None:
+            variation = radius_normals(points, None, max_nn=int(k))[1]
+        return n / norm, variation
     return n / norm
+
+
+def radius_normals(points: np.ndarray, radius_m: float | None, max_nn: int = 150) -> tuple[np.ndarray, np.ndarray]:
+    """Plane-fit normals over the neighbours within ``radius_m`` (at most ``max_nn``; None: the
+    ``max_nn`` nearest; open3d's covariances) and their surface variation
+    ``l0 / (l0 + l1 + l2)`` (the covariance's least
+    eigenvalue over its trace: 0 on a plane, about 1/3 where the neighbourhood has no plane --
+    an edge, a corner, or noise as wide as the radius).  Unoriented (orient with
+    :func:`orient_normals`)."""
+    o3d = open3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(knn=int(max_nn)) if radius_m is None
+                            else o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius_m), max_nn=int(max_nn)))
+    cov = np.asarray(pc.covariances)
+    w, v = np.linalg.eigh(cov)  # ascending eigenvalues, batched
+    trace = w.sum(axis=1)
+    variation = np.where(trace > 0, w[:, 0] / np.where(trace > 0, trace, 1.0), 1.0 / 3.0)
+    return v[:, :, 0], variation
+
+
+def orient_normals(points: np.ndarray, normals: np.ndarray, reference_normals=None, viewpoint=None) -> np.ndarray:
+    """Flip each normal to agree with ``reference_normals``, else towards ``viewpoint``, else
+    away from the barycenter (as :func:`estimate_normals`, without its graph propagation)."""
+    if reference_normals is not None:
+        sign = np.sign((normals * reference_normals).sum(axis=1))
+    elif viewpoint is not None:
+        sign = np.sign(((np.asarray(viewpoint) - points) * normals).sum(axis=1))
+    else:
+        sign = np.sign(((points - points.mean(axis=0)) * normals).sum(axis=1))
+    sign[sign == 0] = 1.0
+    n = normals * sign[:, None]
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def near_mesh_creases(mesh, points: np.ndarray, radius_m: float, max_angle_deg: float) -> np.ndarray:
@@ -149,8 +186,9 @@ def near_mesh_creases(mesh, points: np.ndarray, radius_m: float, max_angle_deg: 
 
 
 def mirror_complete(
-    points: np.ndarray, normals: np.ndarray, viewpoint: np.ndarray, bin_m: float = 0.005, widest: float = 0.99
-) -> tuple[np.ndarray, np.ndarray]:
+    points: np.ndarray, normals: np.ndarray, viewpoint: np.ndarray, bin_m: float = 0.005, widest: float = 0.99,
+    sources: bool = False,
+):
     """Complete a single-view cloud by symmetry (after Bohg et al., "Mind the gap", ICRA 2011).
 
     The hidden side of most household objects mirrors the visible one about a vertical plane
@@ -159,13 +197,14 @@ def mirror_complete(
     direction (``bin_m``); the plane goes through the deepest bin whose width across the view
     is at least ``widest`` of the largest width (a sphere: its equator; a box seen from above:
     the back edge of its top face).  Points in front of the plane are mirrored behind it, normals
-    with them.  Returns the visible and mirrored points together (and normals)."""
+    with them.  Returns the visible and mirrored points together (and normals; with ``sources``
+    also the index of the visible point each returned point is or mirrors)."""
     c = points.mean(axis=0)
     v = c - np.asarray(viewpoint, float)
     v[2] = 0.0
     nv = np.linalg.norm(v)
     if nv < 1e-9:  # looking straight down: nothing to mirror horizontally
-        return points, normals
+        return (points, normals, np.arange(len(points))) if sources else (points, normals)
     v /= nv
     u = np.array([-v[1], v[0], 0.0])
     depth, lateral = points @ v, points @ u
@@ -181,4 +220,6 @@ def mirror_complete(
     front = depth < s0
     mp = points[front] + 2.0 * (s0 - depth[front])[:, None] * v
     mn = normals[front] - 2.0 * (normals[front] @ v)[:, None] * v
+    if sources:
+        return np.vstack([points, mp]), np.vstack([normals, mn]), np.concatenate([np.arange(len(points)), np.flatnonzero(front)])
     return np.vstack([points, mp]), np.vstack([normals, mn])

@@ -423,14 +423,9 @@ def _objects(items: list[Any], base_dir: Path, where: str, check: bool, stages: 
     if check:
         for i, r in enumerate(refs):
             try:
-                obj = r.load()
+                r.load()
             except InputError as e:
                 raise ConfigError(f"{where}:objects[{i}]: {e}") from None
-            if len(stages) > 1 and obj.mesh is None:
-                raise ConfigError(
-                    f"{where}:objects[{i}]: {r.ref!r} is a point cloud; stage ik needs a mesh for collision "
-                    "checking (use stages: contacts for point-cloud files)"
-                )
     return tuple(refs)
 
 
@@ -495,7 +490,8 @@ def _check_pipeline(raw: Mapping[str, Any], where: str, robot: tuple[str, ...]) 
             raise ConfigError(f"{where}.{fam}.name: expected a string, got {name!r}")
         known = FAMILIES[fam].names()
         if name not in known:
-            raise ConfigError(f"{where}.{fam}.name: unknown {fam} strategy {name!r}; known: {', '.join(known)}")
+            raise ConfigError(f"{where}.{fam}.name: unknown {fam} strategy {name!r}{did_you_mean(name, known)}; "
+                              f"known: {', '.join(known)}")
     p = resolve_pipeline(dict(raw), where=where, validate_robot=False)
     for fam in ROBOT_FAMILIES:  # as validate_robot=True would, but a family no stage needs may
         if fam in robot or FAMILIES[fam].names():  # still have nothing registered

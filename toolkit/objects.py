@@ -61,6 +61,16 @@ class CloudConfig(StrategyConfig):
         "import)"
     )
     normals_k: int = Field(12, ge=5, le=100, description="neighbours of the least-squares plane fit")
+    sensor_normals_radius_m: float = Field(
+        0.0, ge=0, le=0.1, description="clouds not sampled from a mesh (files, scans): the plane fit takes the "
+        "neighbours within this radius (at most 150), wide enough to average a sensor's noise out (e.g. 0.02 for a "
+        "dense fused cloud; 0, the default: the k-NN fit over normals_k)",
+    )
+    max_surface_variation: float = Field(
+        0.02, gt=0, le=1 / 3, description="with sensor_normals_radius_m: points whose fit's surface variation (least "
+        "covariance eigenvalue over the trace: 0 on a plane, up to 1/3 at an edge, a corner or in noise) exceeds this "
+        "are not searched, their normal is unreliable (1/3: none dropped)",
+    )
     crease_radius_m: float | None = Field(
         0.0, ge=0, description="surface: samples this close to a crease of the mesh are not searched, where a fingertip "
         "rests on both faces or rolls over the edge (null: the fingertip pad's radius, from the robot description; "
@@ -240,10 +250,13 @@ def load_object(
                         DEFAULT_FRICTION if friction is None else float(friction))
 
 
-def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, timings: dict | None = None):
+def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, timings: dict | None = None,
+               info: dict | None = None):
     """Points and outward normals of the cloud to search: a least-squares plane fit (oriented by
     the mesh's faces, the viewpoint or the barycenter), or with ``cfg.normals == "face"`` each of
-    a mesh's surface samples takes its own face's normal.
+    a mesh's surface samples takes its own face's normal.  A cloud not sampled from a mesh (a
+    file, a scan) is fitted over ``cfg.sensor_normals_radius_m``, and ``info["variation"]``
+    gets each point's surface variation (:func:`toolkit.cloud.radius_normals`).
 
     Returns (points (n,3), normals (n,3), viewpoint or None)."""
     import time
@@ -281,14 +294,23 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
             f"least {cfg.min_extent_m} m (use --scale if the file is not in metres)"
         )
     t1 = time.perf_counter()
+    sensor = not (obj.mesh is not None and cfg.name == "surface")
+    variation = None
     if face_normals:
         normals = ref / np.linalg.norm(ref, axis=1, keepdims=True)
+    elif sensor and cfg.sensor_normals_radius_m > 0:
+        normals, variation = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=viewpoint,
+                                              radius_m=cfg.sensor_normals_radius_m, with_variation=True)
     else:
         normals = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=viewpoint)
     if viewpoint is not None and cfg.complete == "mirror":
         from .cloud import mirror_complete
 
-        pts, normals = mirror_complete(pts, normals, viewpoint)
+        pts, normals, src = mirror_complete(pts, normals, viewpoint, sources=True)
+        if variation is not None:
+            variation = variation[src]
+    if info is not None and variation is not None:
+        info["variation"] = variation
     if timings is not None:
         timings["cloud"] = (t1 - t0) * 1e3
         timings["normals"] = (time.perf_counter() - t1) * 1e3

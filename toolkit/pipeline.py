@@ -90,6 +90,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "ik": {"name": "analytic"},
     "planner": {"name": "rrt_connect"},
     "controller": {"name": "squeeze_offset"},
+    # a cloud file's collision and physics model for the robot stages (meshes are their own)
+    "reconstruction": {"name": "hull"},
 }
 STRATEGY_FAMILIES = tuple(DEFAULTS)
 ROBOT_FAMILIES = ("ik", "planner", "controller")  # validated when a robot stage is run

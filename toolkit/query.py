@@ -108,15 +108,40 @@ class _Query:
         self.exclusion: TripletExclusion | None = None
         self.sc = SearchCounts()
         self.frames: list = []  # of the execution, with record
+        self.record = record
+        self.pending_session = None  # a cloud's: begun once the cloud has its collision model
         if robot:
             self._robot_stages(pipeline, stages)
             if session is None:
                 from .stages.session import Session
 
                 session, self.own_session = Session(visuals=record), True
-            self.say("the robot's world and the object's collision model", force=True)
-            self.session = session.begin(obj, seed, record=record)
-            self.ik.warm_up(self.session)
+            if obj.mesh is None:
+                self.pending_session = session
+            else:
+                self.begin(session, obj)
+
+    def begin(self, session, obj: LoadedObject) -> None:
+        """Start the robot stages' session on ``obj`` (its mesh the collision and physics model)."""
+        self.say("the robot's world and the object's collision model", force=True)
+        self.session = session.begin(obj, self.seed, record=self.record)
+        self.ik.warm_up(self.session)
+
+    def reconstruct(self) -> None:
+        """A cloud object with robot stages: its collision and physics model from the whole
+        cloud (``pipeline.reconstruction``), then the session on it."""
+        from dataclasses import replace
+
+        t = time.perf_counter()
+        strategy = self.pipeline.build("reconstruction")
+        pts, normals = self.contacts.whole_cloud
+        mesh = strategy.build(pts, normals, self.obj.source)
+        self.result.model = strategy.strategy_name
+        self.result.model_mesh = mesh
+        self.result.timings.cloud += (time.perf_counter() - t) * 1e3
+        self.result.notes["model"] = (f"collision and physics model: {strategy.strategy_name} of the {len(pts)} points "
+                                      f"({len(mesh.faces)} faces, {(time.perf_counter() - t) * 1e3:.0f} ms)")
+        self.begin(self.pending_session, replace(self.obj, mesh=mesh))
 
     def _robot_stages(self, pipeline: Pipeline, stages: tuple[str, ...]) -> None:
         from .stages.execute import ExecuteStage
@@ -171,7 +196,16 @@ class _Query:
                 f"{self.contacts.crease_dropped} sample(s) within {self.contacts.crease_radius_m * 1e3:.0f} mm of a "
                 f"crease sharper than {cc.crease_angle_deg:g} deg are not searched"
             )
+        if self.contacts.unreliable_dropped:
+            cc = self.pipeline.cloud
+            res.notes["normals"] = (
+                f"{self.contacts.unreliable_dropped} of {len(self.contacts.whole_cloud[0])} point(s) are not searched: "
+                f"their normal fit over {cc.sensor_normals_radius_m * 1e3:.0f} mm has a surface variation above "
+                f"{cc.max_surface_variation:g} (an edge, a corner or noise)"
+            )
         self.passed("cloud")
+        if self.pending_session is not None:
+            self.reconstruct()
         robot = self.session is not None
         if robot:
             self.exclusion = TripletExclusion(cloud.points, float(self.search_cfg.ik_exclusion_radius_m))

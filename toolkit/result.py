@@ -67,7 +67,7 @@ class GraspResult:
     stages: tuple[str, ...]
     mass_kg: float = DEFAULT_MASS_KG
     friction: float = DEFAULT_FRICTION
-    model: str = "mesh"  # the collision and physics model: "mesh", or "none" for a cloud without one
+    model: str = "mesh"  # the collision and physics model: "mesh", the reconstruction's name, or "none" 
     n_points: int = 0
     success: bool = False
     failed_stage: str | None = None
@@ -91,6 +91,9 @@ class GraspResult:
     #: simulated seconds per wall-clock second of the execution, rendering excluded (not in
     #: the JSON), None when not executed
     realtime_factor: float | None = None
+    #: a cloud's collision and physics model (trimesh.Trimesh, world frame; not in the JSON), None
+    #: for a mesh object or a cloud with stage contacts only
+    model_mesh: Any = field(default=None, repr=False)
     #: the execution as physics measured it (toolkit.robot.physics.Replay; not in the JSON),
     #: None when not executed
     replay: Any = field(default=None, repr=False)

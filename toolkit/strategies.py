@@ -20,12 +20,13 @@ from .contacts import approach, metric, pairing, sampling, slicing  # noqa: F401
 from .contacts.families import APPROACH, METRIC, PAIRING, SAMPLER, SLICER
 from .planning import planners  # noqa: F401
 from .planning.family import PLANNER
+from .reconstruction import RECONSTRUCTION
 from .registry import Registry
 from .robot import controllers, ik  # noqa: F401
 from .robot.families import CONTROLLER, IK
 
 FAMILIES: dict[str, Registry] = {
-    r.family: r for r in (APPROACH, SLICER, SAMPLER, PAIRING, METRIC, IK, PLANNER, CONTROLLER)
+    r.family: r for r in (APPROACH, SLICER, SAMPLER, PAIRING, METRIC, IK, PLANNER, CONTROLLER, RECONSTRUCTION)
 }
 
 
@@ -39,4 +40,4 @@ def _load_plugins() -> None:
 
 _load_plugins()
 
-__all__ = ["APPROACH", "CONTROLLER", "FAMILIES", "IK", "METRIC", "PAIRING", "PLANNER", "SAMPLER", "SLICER"]
+__all__ = ["APPROACH", "CONTROLLER", "FAMILIES", "IK", "METRIC", "PAIRING", "PLANNER", "RECONSTRUCTION", "SAMPLER", "SLICER"]

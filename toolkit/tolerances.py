@@ -70,3 +70,9 @@ GATE_RESIDUAL_REL = 1e-9
 # ------------------------------------------------------------------ clouds
 #: a cloud whose smallest principal standard deviation is below this is flat
 FLAT_STD_M = 1e-4
+
+# ------------------------------------------------------------------ checks against a true mesh
+#: a contact reported on a cloud lies within this of the true surface (toolkit.verify)
+TRUE_CONTACT_TOL_M = 0.005
+#: its normal within this of the true face's (the friction cone at mu 0.4 is 22 deg)
+TRUE_NORMAL_TOL_DEG = 20.0

@@ -76,10 +76,23 @@ class ContactStage:
         rest on the support are left out (fingers cannot get under the object), and with
         ``crease_radius_m`` a mesh's samples that near a crease (``crease_dropped`` counts them)."""
         cfg = self.pipeline.cloud
-        pts, normals, _ = make_cloud(obj, cfg, rng, timings)
+        info: dict = {}
+        pts, normals, _ = make_cloud(obj, cfg, rng, timings, info)
+        self.whole_cloud = (pts, normals)  # with the points on the support: what a reconstruction encloses
         keep = np.ones(len(pts), dtype=bool)
         if cfg.bottom_clearance_m > 0:
             keep = pts[:, 2] > pts[:, 2].min() + cfg.bottom_clearance_m
+        self.unreliable_dropped = 0
+        if "variation" in info:
+            shaky = info["variation"] > cfg.max_surface_variation
+            self.unreliable_dropped = int((keep & shaky).sum())
+            keep &= ~shaky
+            if keep.sum() < MIN_POINTS:
+                raise CloudError(
+                    f"{obj.source}: {int(keep.sum())} of {len(pts)} points have a reliable normal (surface variation "
+                    f"at most {cfg.max_surface_variation:g} over {cfg.sensor_normals_radius_m * 1e3:.0f} mm): too few "
+                    "to search (raise cloud.max_surface_variation, or cloud.sensor_normals_radius_m for noisier clouds)"
+                )
         self.crease_dropped = 0
         radius = self.crease_radius_m
         if obj.mesh is not None and cfg.name == "surface" and radius > 0:

@@ -1,0 +1,105 @@
+"""Collision and physics models of point clouds (toolkit.reconstruction), the robot stages on
+a cloud file, and the reviewer's check of a cloud's grasp against the true mesh (toolkit.verify)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from toolkit.errors import CloudError
+from toolkit.strategies import RECONSTRUCTION
+
+
+def _sphere_cloud(n=6000, r=0.15, noise=0.0015, seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u * r + rng.normal(scale=noise, size=(n, 3)), u
+
+
+def test_the_hull_is_closed_and_holds_every_point():
+    pts, _ = _sphere_cloud()
+    m = RECONSTRUCTION.build("hull").build(pts, None, "sphere")
+    assert m.is_watertight and m.volume > 0
+    assert (trimesh.proximity.signed_distance(m, pts[:2000]) >= -1e-9).all()  # none outside
+    assert m.volume == pytest.approx(4 / 3 * np.pi * 0.15**3, rel=0.08)
+
+
+def test_poisson_follows_the_surface_and_is_closed():
+    pts, normals = _sphere_cloud()
+    m = RECONSTRUCTION.build("poisson").build(pts, normals, "sphere")
+    assert m.is_watertight
+    assert m.volume == pytest.approx(4 / 3 * np.pi * 0.15**3, rel=0.05)
+    assert np.percentile(np.abs(np.linalg.norm(m.vertices, axis=1) - 0.15), 90) < 0.003
+
+
+@pytest.mark.parametrize("name", RECONSTRUCTION.names())
+@pytest.mark.parametrize("pts, message", [
+    (np.zeros((5, 3)), "only 5 points"),
+    (np.outer(np.linspace(0, 1, 100), [1.0, 2.0, 3.0]), "collinear"),
+    (np.c_[np.random.default_rng(0).random((200, 2)), np.zeros(200)], "flat"),
+])
+def test_clouds_without_volume_are_one_cloud_error(name, pts, message):
+    with pytest.raises(CloudError, match=f"flat.npy: .*{message}"):
+        RECONSTRUCTION.build(name).build(pts, None, "flat.npy")
+
+
+def test_a_flat_cloud_file_asked_for_ik_is_exit_2_with_one_line(tmp_path):
+    f = tmp_path / "flat.npy"
+    rng = np.random.default_rng(0)
+    np.save(f, np.c_[rng.random((3000, 2)) * 0.4, np.zeros(3000)])
+    r = subprocess.run([sys.executable, "-m", "toolkit", "grasp", str(f), "--stages", "ik"], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "flat (all in one plane)" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_an_experiment_may_run_robot_stages_on_a_cloud_file(tmp_path):
+    pts, _ = _sphere_cloud()
+    np.save(tmp_path / "ball.npy", pts)
+    (tmp_path / "e.yaml").write_text("name: e\nobjects: [ball.npy]\ntrials: 1\nstages: plan\n"
+                                     "pipeline: {reconstruction: {name: poisson, depth: 6}}\n")
+    r = subprocess.run([sys.executable, "-m", "toolkit", "validate", str(tmp_path / "e.yaml")], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    (tmp_path / "bad.yaml").write_text("name: e\nobjects: [ball.npy]\ntrials: 1\nstages: plan\n"
+                                       "pipeline: {reconstruction: {name: poison}}\n")
+    r = subprocess.run([sys.executable, "-m", "toolkit", "validate", str(tmp_path / "bad.yaml")], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 2 and "did you mean 'poisson'" in r.stderr, r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_a_noisy_cloud_file_is_planned_and_the_grasp_exists_on_the_true_mesh(tmp_path):
+    """A 1.5 mm noisy cloud of the rugby ball, saved as a file (no normals, no mesh), its normals
+    fitted over 2 cm: every stage up to the plan runs on its hull, and the grasp holds up
+    against the true mesh:
+    contacts within 5 mm and normals within 20 deg of it, fingertips on them by PyBullet FK, the
+    path clear of the true object."""
+    from toolkit.objects import load_object
+    from toolkit.verify import verify_grasp
+
+    true = load_object("rugbyball")
+    pts, _ = trimesh.sample.sample_surface(true.mesh, 20000, seed=1)
+    pts = np.asarray(pts) + np.random.default_rng(0).normal(scale=0.0015, size=pts.shape)
+    f = tmp_path / "rugby_cloud.npy"
+    np.save(f, pts)
+    cfg = tmp_path / "fused.yaml"  # a dense cloud: normals fitted over 2 cm, the unreliable ones not searched
+    cfg.write_text("pipeline: {cloud: {sensor_normals_radius_m: 0.02, max_surface_variation: 0.02}}\n")
+    r = subprocess.run([sys.executable, "-m", "toolkit", "grasp", str(f), "--stages", "plan", "--json", "--config",
+                        str(cfg)], capture_output=True, text=True, timeout=600)
+    assert r.returncode in (0, 1), r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["object"]["model"] == "hull"
+    assert doc["success"], doc["failed_stage"]
+    placed = true.mesh.copy()  # where the file's points were put: moved by the pose's translation
+    placed.apply_translation(doc["object"]["pose"]["position"])
+    v = verify_grasp(doc, placed)
+    assert v.ok, v.why()
+    assert v.path_states > 50 and max(v.contact_error_m) < 0.005
