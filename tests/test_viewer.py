@@ -124,6 +124,43 @@ def test_a_bad_result_file_is_one_input_error(tmp_path, text, message):
         load_result_file(f)
 
 
+@pytest.mark.parametrize("damage", ["no timings", "quality null", "three contacts"])
+def test_a_damaged_result_file_is_one_input_error(tmp_path, contacts_result, damage):
+    doc = contacts_result.to_json()
+    if damage == "no timings":
+        del doc["timings_ms"]
+    elif damage == "quality null":
+        doc["grasp"]["quality"]["value"] = None
+    else:
+        doc["grasp"]["contacts"] = doc["grasp"]["contacts"][:3]
+    f = tmp_path / "damaged.json"
+    f.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="not a complete grasp result"):
+        load_result_file(f)
+
+
+def test_a_scaled_catalog_object_is_shown_at_its_size(tmp_path):
+    """object.scale of a catalog object includes the catalog's own scale (the bunny's 0.18):
+    the mesh is not scaled twice, and the contacts lie on it."""
+    from toolkit import run_query
+
+    for scale in (None, 1.2):
+        r = run_query("bunny", seed=0, stages="contacts", scale=scale)
+        f = tmp_path / "bunny.json"
+        f.write_text(json.dumps(r.to_json()))
+        sc = load_result_file(f)
+        assert np.abs(sc.mesh.nearest.signed_distance(sc.contacts)).max() < 0.003, scale
+
+
+def test_a_replay_beside_a_result_without_execution_is_not_shown(tmp_path, contacts_result):
+    from toolkit.robot.physics import Replay
+
+    f = tmp_path / "r.json"
+    f.write_text(json.dumps(contacts_result.to_json()))
+    save_replay(Replay(np.zeros(2), np.zeros((2, 44)), np.tile(np.eye(4), (2, 1, 1)), {"hold": 1.0}), tmp_path / "r_replay.npz")
+    assert load_result_file(f).replay is None
+
+
 def test_replay_files_round_trip(tmp_path):
     from toolkit.robot.physics import Replay
 
@@ -233,6 +270,59 @@ def test_results_folder_filters_and_replays_a_trial(tmp_path):
         rf.row("nothing")
 
 
+def test_a_damaged_results_folder_is_one_input_error_or_a_shown_row(tmp_path):
+    d = _results(tmp_path, [{"object": "rugbyball", "variant": "a", "trial": 0, "seed": "x", "success": "true",
+                             "ik_error_m": "n/a"}])
+    rf = ResultsFolder(d)
+    assert "n/a" in rf.table(rf.rows)  # shown as it is, not a crash
+    with pytest.raises(InputError, match="cannot be run again"):
+        rf.replay(rf.rows[0])
+    (d / "config.resolved.yaml").write_text("- a list\n")
+    with pytest.raises(InputError, match="expected a mapping"):
+        ResultsFolder(d)
+
+
+def test_drawing_from_several_threads_at_once_raises_nothing(contacts_result):
+    """show() on the query thread while a checkbox and the sliders change on others."""
+    import threading
+
+    from toolkit.viewer import serve
+    from toolkit.viewer.scene import scene_of_result
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    v = serve(None, port=port, robot=False)
+    errors = []
+    a = scene_of_result(contacts_result)
+    b = scene_of_result(contacts_result)
+    b.waypoints = np.zeros((3, 44))
+    stop = threading.Event()
+
+    def poke(fn):
+        while not stop.is_set():
+            try:
+                fn()
+            except Exception as e:  # noqa: BLE001 - every error is the finding
+                errors.append(repr(e))
+
+    threads = [threading.Thread(target=poke, args=(lambda: setattr(v.w_show_cones, "value", not v.w_show_cones.value),)),
+               threading.Thread(target=poke, args=(lambda: setattr(v.w_path, "value", int(np.random.randint(0, 120))),))]
+    try:
+        for t in threads:
+            t.start()
+        for i in range(30):
+            v.show(a if i % 2 else b)
+    except Exception as e:  # noqa: BLE001
+        errors.append(repr(e))
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+        v.close()
+    assert not errors, errors[:3]
+
+
 def test_targets_of_toolkit_view(tmp_path):
     assert target_of(None) is None and target_of("rugbyball") == "rugbyball"
     assert isinstance(target_of(str(_results(tmp_path, []))), ResultsFolder)
@@ -267,9 +357,12 @@ def test_gui_without_a_display_is_one_line_and_exit_2():
     if not sys.platform.startswith("linux"):
         pytest.skip("a display is assumed off Linux")
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    r = subprocess.run([sys.executable, "-m", "toolkit", "grasp", "rugbyball", "--gui"], capture_output=True, text=True,
-                       timeout=120, env=env)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--gui: no display" in r.stderr, r.stderr
+    for display, why in ((None, "DISPLAY is not set"), (":93", "DISPLAY=':93' does not answer")):
+        e = env if display is None else {**env, "DISPLAY": display}
+        r = subprocess.run([sys.executable, "-m", "toolkit", "grasp", "rugbyball", "--gui"], capture_output=True,
+                           text=True, timeout=120, env=e)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert "--gui: no X display" in r.stderr and why in r.stderr, r.stderr
 
 
 def test_show_puts_a_result_in_one_kept_viewer(contacts_result):

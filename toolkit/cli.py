@@ -182,7 +182,8 @@ def grasp(
     from .errors import ToolkitError
 
     if gui and not _has_display():
-        _fail("--gui: no display here (DISPLAY is not set); toolkit view shows a query in a browser instead")
+        why = f"DISPLAY={os.environ['DISPLAY']!r} does not answer" if os.environ.get("DISPLAY") else "DISPLAY is not set"
+        _fail(f"--gui: no X display here ({why}); toolkit view shows a query in a browser instead")
     code = 0
     session = None
     with stdout_to_stderr(as_json):
@@ -263,8 +264,27 @@ def _xyz(text: str, option: str) -> list[float]:
 
 
 def _has_display() -> bool:
-    """PyBullet's GUI can open here: a display on Linux, always elsewhere."""
-    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    """PyBullet's GUI can open here: on Linux an X display that answers (PyBullet's window is an
+    X11 one), always elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return True
+    if not os.environ.get("DISPLAY"):
+        return False
+    import ctypes
+    import ctypes.util
+
+    lib = ctypes.util.find_library("X11")
+    if lib is None:
+        return False
+    x11 = ctypes.CDLL(lib)
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    d = x11.XOpenDisplay(None)
+    if not d:
+        return False
+    x11.XCloseDisplay(d)
+    return True
 
 
 def _wait_for_window(session) -> None:
@@ -293,8 +313,11 @@ def _write_pictures(result, obj, seed: int, out: Path) -> None:
         doc["object"]["source"] = str(Path(doc["object"]["source"]).resolve())  # found from anywhere
     (out / f"{stem}.json").write_text(json.dumps(doc, indent=2))
     written = [out / f"{stem}.json"]
+    replay = out / f"{stem}{REPLAY_SUFFIX}"
     if result.replay is not None:
-        written.append(save_replay(result.replay, out / f"{stem}{REPLAY_SUFFIX}"))
+        written.append(save_replay(result.replay, replay))
+    else:
+        replay.unlink(missing_ok=True)  # an earlier run's would be shown with this result
     written.append(plot_contacts(result, out / f"{stem}_contacts.png"))
     if result.ik is not None and obj.mesh is not None:
         written.append(render_grasp(obj.mesh, np.asarray(result.ik["q"]), out / f"{stem}_robot.png"))

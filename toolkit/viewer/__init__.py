@@ -77,8 +77,12 @@ def show(result=None, port: int | None = None, height: int = 600):
     if result is not None:
         v.show(scene_of_result(result, result_mesh(result)))
     try:
+        from IPython import get_ipython
         from IPython.display import IFrame
     except ImportError:
+        return v
+    shell = get_ipython()
+    if shell is None or not hasattr(shell, "kernel"):  # not a notebook's kernel
         return v
     return IFrame(v.url, width="100%", height=height)
 

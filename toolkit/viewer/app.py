@@ -65,7 +65,12 @@ class Viewer:
         self.log = log or (lambda line: None)
         self.t_start = time.perf_counter()
         self._playing: threading.Event | None = None
-        self._lock = threading.Lock()
+        # the scene is drawn from the query thread (show), viser's callback threads and the play
+        # thread: one re-entrant lock (a widget's value setter runs its callbacks at once)
+        self._lock = threading.RLock()
+        self._pending = 0  # queries submitted and not finished
+        self._motion: np.ndarray | None = None  # the object mesh's rigid motion now (None: as loaded)
+        self._frames: np.ndarray | None = None  # the path's slider frames
         self.objects = catalog_names()
         self.scales: dict[str, float | None] = {}  # a file's --scale
         self.results = None
@@ -76,12 +81,17 @@ class Viewer:
             self.results = target
         elif isinstance(target, Scene):
             self.scene = target
+            src = str(target.doc["object"]["source"])
+            first_object = None
+            if src not in self.objects:
+                self.objects = [src, *self.objects]
+            self._shown_source = src
         elif isinstance(target, str):
             first_object = target
             self.scales[target] = scale
             if target not in self.objects:
                 self.objects = [target, *self.objects]
-        self._build_gui(first_object)
+        self._build_gui(first_object or getattr(self, "_shown_source", None))
         if self.scene is not None:
             self.show(self.scene)
         if first_object is not None:  # its contacts first: the robot's meshes load after them
@@ -98,15 +108,19 @@ class Viewer:
     @property
     def url(self) -> str:
         host = "localhost" if self.host in ("0.0.0.0", "::") else self.host
+        if ":" in host:  # an IPv6 literal
+            host = f"[{host}]"
         return f"http://{host}:{self.port}/"
 
     def close(self) -> None:
+        """Stop the server; a query still running is not waited for (nor its world closed)."""
         self._closing = True
         if hasattr(self, "_client"):
             self._client.set()  # the robot's loader stops waiting for a page
         self.stop_playing()
-        self.pool.shutdown(wait=True, cancel_futures=True)
-        if self.session is not None:
+        busy = self._pending > 0
+        self.pool.shutdown(wait=not busy, cancel_futures=True)
+        if self.session is not None and not busy:
             self.session.close()
             self.session = None
         self.server.stop()
@@ -170,12 +184,13 @@ class Viewer:
     def _strategy_changed(self, fam: str) -> None:
         from ..strategies import FAMILIES
 
-        folder, dd, fields = self.families[fam]
-        for f in fields:
-            f.handle.remove()
-        with folder:
-            fields = add_fields(self.server.gui, FAMILIES[fam].get(dd.value).Config)
-        self.families[fam] = (folder, dd, fields)
+        with self._lock:
+            folder, dd, fields = self.families[fam]
+            for f in fields:
+                f.handle.remove()
+            with folder:
+                fields = add_fields(self.server.gui, FAMILIES[fam].get(dd.value).Config)
+            self.families[fam] = (folder, dd, fields)
 
     def _build_results_tab(self, tabs) -> None:
         from .results import ALL
@@ -243,7 +258,7 @@ class Viewer:
         try:
             t = self.results.replay(self.results.row(key))
             pipe = resolve_pipeline(t.pipeline, where=f"variant {t.variant}", validate_robot=True)
-        except (ConfigError, InputError) as e:
+        except ToolkitError as e:
             self.status(f"**error**: {e}")
             return None
         return self._submit(t.obj.load, pipe, t.seed, t.stages, key)
@@ -255,9 +270,17 @@ class Viewer:
         return load_object(name, scale=self.scales.get(name), position=default_description().object_position)
 
     def _submit(self, load, pipe, seed: int, stages: tuple[str, ...], what: str):
-        self.w_run.disabled = True
+        with self._lock:
+            self._pending += 1
+            self._buttons(False)
         self.status(f"*running {what}, up to {stages[-1]}...*")
         return self.pool.submit(self._query, load, pipe, seed, stages, what)
+
+    def _buttons(self, enabled: bool) -> None:
+        """Run (and Replay trial) while no query is running or waiting."""
+        self.w_run.disabled = not enabled
+        if self.results is not None:
+            self.w_replay.disabled = not enabled or not self.results.rows
 
     def _query(self, load, pipe, seed: int, stages, what: str):
         from ..query import run_query
@@ -273,7 +296,7 @@ class Viewer:
                 session = self.session
             res = run_query(obj, pipe, seed=seed, stages=stages, session=session,
                             progress=lambda line: self.status(f"*{what}*: {line}"))
-            self.show(scene_of_result(res, obj.mesh))
+            self.show(scene_of_result(res, obj.mesh if obj.mesh is not None else res.model_mesh))
             verdict = "success" if res.success else f"failed at {res.failed_stage}"
             self.status(f"**{what}**: {verdict} ({(time.perf_counter() - t0):.1f} s)")
             self.log(f"{what}, up to {stages[-1]}: {verdict} in {time.perf_counter() - t0:.2f} s "
@@ -287,8 +310,11 @@ class Viewer:
             self.log(f"{what}: error: {type(e).__name__}: {e}")
             traceback.print_exc()
         finally:
-            self.queries += 1
-            self.w_run.disabled = False
+            with self._lock:
+                self.queries += 1
+                self._pending -= 1
+                if self._pending == 0:
+                    self._buttons(True)
         return None
 
     # ------------------------------------------------------------------ drawing
@@ -297,6 +323,7 @@ class Viewer:
         self.stop_playing()
         with self._lock:
             self.scene = scene
+            self._motion = None  # the object where it was loaded
             self.w_summary.content = scene.summary()
             self._redraw()
             self._aim(self._centre())
@@ -309,6 +336,7 @@ class Viewer:
             self.w_path.disabled = self.w_path_play.disabled = scene.waypoints is None
             n = self._n_replay()
             self.w_exec.disabled = self.w_exec_play.disabled = n == 0
+            self._frames = None  # no path callback while the execution slider is reset
             if n:
                 self.w_exec.max = n - 1
                 self.w_exec.value = 0
@@ -316,17 +344,20 @@ class Viewer:
             self._frames = None if scene.waypoints is None else path_frames(scene.waypoints, PATH_FRAMES)
             if self._frames is not None:
                 self.w_path.value = PATH_FRAMES - 1
+            self._set_motion(None)  # the scene as found: the object where it was loaded, the robot at the grasp
             self._robot_to(scene.q)
 
     def _aim(self, c: np.ndarray) -> None:
         """Look at ``c`` from the front of the robot (the robot faces +y), above and to its right:
         for clients that come later and for those already there."""
         eye = tuple(c + CAMERA_OFFSET_M)
-        self.server.initial_camera.look_at = tuple(c)
+        # position first: setting it moves look_at by the same offset
         self.server.initial_camera.position = eye
+        self.server.initial_camera.look_at = tuple(c)
         for client in self.server.get_clients().values():
-            client.camera.look_at = tuple(c)
-            client.camera.position = eye
+            with client.atomic():
+                client.camera.position = eye
+                client.camera.look_at = tuple(c)
 
     def _centre(self) -> np.ndarray:
         s = self.scene
@@ -347,6 +378,18 @@ class Viewer:
             self.nodes[name] = make()
 
     def _redraw(self) -> None:
+        with self._lock:
+            self._redraw_locked()
+            self._set_motion(self._motion)  # a redrawn mesh where the execution slider has it
+
+    def _set_motion(self, T: np.ndarray | None) -> None:
+        """The object's mesh moved by the rigid motion ``T`` (None: where it was loaded)."""
+        self._motion = T
+        node = self.nodes.get("mesh")
+        if node is not None:
+            node.wxyz, node.position = ((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) if T is None else node_pose(T)
+
+    def _redraw_locked(self) -> None:
         s, sc = self.scene, self.server.scene
         if s is None:
             return
@@ -427,15 +470,17 @@ class Viewer:
             self.robot = robot
         except Exception as e:  # the viewer works without the robot
             self.status(f"**robot not shown**: {type(e).__name__}: {e}")
+        try:
+            with self._lock:
+                self._robot_visible()
+                self._robot_to(None if self.scene is None else self.scene.q)
         finally:
             self.robot_ready.set()
-        with self._lock:
-            self._robot_visible()
-            self._robot_to(None if self.scene is None else self.scene.q)
 
     def _robot_visible(self) -> None:
-        if self.robot is not None:
-            self.robot.show_visual = bool(self.w_show_robot.value)
+        with self._lock:
+            if self.robot is not None:
+                self.robot.show_visual = bool(self.w_show_robot.value)
 
     def _robot_to(self, q: np.ndarray | None) -> None:
         """Put the robot at ``q`` (the scene's joint order; None: home)."""
@@ -452,11 +497,10 @@ class Viewer:
 
     # ------------------------------------------------------------------ path and replay
     def _path_to(self, k: int) -> None:
-        if self._frames is not None:
-            self._robot_to(self._frames[min(k, len(self._frames) - 1)])
-            node = self.nodes.get("mesh")
-            if node is not None:  # the path is planned with the object where it was loaded
-                node.wxyz, node.position = (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        with self._lock:
+            if self._frames is not None:
+                self._robot_to(self._frames[min(k, len(self._frames) - 1)])
+                self._set_motion(None)  # the path is planned with the object where it was loaded
 
     def _n_replay(self) -> int:
         s = self.scene
@@ -468,15 +512,14 @@ class Viewer:
         return f"t = {t:.2f} s, phase **{rp.phase_at(t)}**"
 
     def _exec_to(self, k: int) -> None:
-        s = self.scene
-        if s is None or s.replay is None or not len(s.replay.t):
-            return
-        k = min(max(k, 0), len(s.replay.t) - 1)
-        self._robot_to(s.replay.q[k])
-        node = self.nodes.get("mesh")
-        if node is not None:
-            node.wxyz, node.position = node_pose(s.replay.object_motion[k])
-        self.w_phase.content = self._phase_text(k)
+        with self._lock:
+            s = self.scene
+            if s is None or s.replay is None or not len(s.replay.t):
+                return
+            k = min(max(k, 0), len(s.replay.t) - 1)
+            self._robot_to(s.replay.q[k])
+            self._set_motion(s.replay.object_motion[k])
+            self.w_phase.content = self._phase_text(k)
 
     def _play(self, slider, n: int) -> None:
         if self._playing is not None:  # a second press stops the playback

@@ -51,8 +51,11 @@ def startup(obj: str = "rugbyball", browser=None, timeout_s: float = 120.0) -> d
     threading.Thread(target=read, daemon=True).start()
     row: dict = {"object": obj}
     try:
-        if not url_seen.wait(timeout_s):
-            raise InputError(f"toolkit view {obj}: no URL within {timeout_s:.0f} s: {lines[-3:]}")
+        t_end = time.perf_counter() + timeout_s
+        while not url_seen.wait(0.2):
+            if proc.poll() is not None or time.perf_counter() > t_end:
+                raise InputError(f"toolkit view {obj}: no URL ({'exit ' + str(proc.returncode) if proc.returncode is not None else 'timed out'}): "
+                                 f"{' '.join(s for _, s in lines[-2:])}")
         row["url_s"] = next(t for t, s in lines if "toolkit view: http" in s)
         page_s = None
         if browser is not None:
@@ -116,7 +119,10 @@ def bench_view(obj: str = "rugbyball", starts: int = 3, browser: bool = True) ->
     if chromium is None:
         rows = [dict(startup(obj), run=i) for i in range(starts)]
     else:
-        from playwright.sync_api import sync_playwright
+        try:
+            from playwright.sync_api import sync_playwright
+        except ImportError:
+            raise InputError("--browser: playwright is not installed (pip install playwright, or --no-browser)") from None
 
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path=chromium, args=["--no-sandbox", "--enable-unsafe-swiftshader"])

@@ -47,6 +47,8 @@ class ResultsFolder:
                 self.config = yaml.safe_load(cfg.read_text()) or {}
             except yaml.YAMLError as e:
                 raise InputError(f"{cfg}: not valid YAML ({e})") from None
+            if not isinstance(self.config, dict):
+                raise InputError(f"{cfg}: expected a mapping (toolkit run writes one)")
         self.name = str(self.config.get("name") or self.path.name)
         self.plots = sorted(self.path.glob("*.png"))
 
@@ -78,6 +80,13 @@ class ResultsFolder:
 
     def replay(self, row: dict[str, str]) -> TrialReplay:
         """The trial of ``row`` as it was run: raises InputError when the folder lacks what it needs."""
+        try:
+            return self._replay(row)
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise InputError(f"{self.path}: trial {self.key(row)!r} cannot be run again ({type(e).__name__}: {e}; "
+                             "a row still being written, or another version's folder)") from None
+
+    def _replay(self, row: dict[str, str]) -> TrialReplay:
         from ..experiment import ObjectRef
 
         objects = {o.get("label"): o for o in self.config.get("objects") or []}
@@ -104,19 +113,18 @@ class ResultsFolder:
         head = "| object | variant | trial | outcome | quality | IK mm | held | ms |\n|---|---|---|---|---|---|---|---|"
         lines = [head]
         for r in rows[:most]:
-            ik = r.get("ik_error_m") or ""
             lines.append(f"| {r['object']} | {r['variant']} | {r['trial']} | {self.outcome(r)} | "
-                         f"{_num(r.get('quality'), 4)} | {_num(float(ik) * 1e3 if ik else '', 1)} | {r.get('held', '')} | "
+                         f"{_num(r.get('quality'), 4)} | {_num(r.get('ik_error_m'), 1, 1e3)} | {r.get('held', '')} | "
                          f"{_num(r.get('t_total_ms'), 0)} |")
         if len(rows) > most:
             lines.append(f"\n{len(rows) - most} more: narrow the filters")
         return "\n".join(lines)
 
 
-def _num(v, digits: int) -> str:
+def _num(v, digits: int, times: float = 1.0) -> str:
     if v in (None, ""):
         return ""
     try:
-        return f"{float(v):.{digits}f}"
+        return f"{float(v) * times:.{digits}f}"
     except ValueError:
         return str(v)

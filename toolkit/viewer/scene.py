@@ -147,19 +147,36 @@ def load_result_file(path: str | Path) -> Scene:
         src = o["source"]
         if not Path(src).is_absolute() and not Path(src).exists() and (path.parent / src).exists():
             src = str(path.parent / src)
-        obj = load_object(src, scale=o["scale"], mass_kg=o["mass_kg"], friction=o["friction"])
+        obj = _load_as(src, o)
         sc = Scene(o["name"], doc, mesh=_placed(obj, o["pose"]))
         if obj.mesh is None and obj.points is not None:  # a cloud file: show its points
             T = _pose_matrix(o["pose"]) @ np.linalg.inv(obj.pose)
             sc.points = obj.points @ T[:3, :3].T + T[:3, 3]
             sc.colours = point_colours(len(sc.points), {})
         _fill_from_doc(sc, doc)
-    except (KeyError, TypeError, ValueError) as e:
+        sc.summary()  # every field it shows is there
+        if sc.contacts is not None and (sc.contacts.shape != (6, 3) or sc.contact_normals.shape != (6, 3)):
+            raise ValueError(f"{len(sc.contacts)} contacts, expected 6")
+    except (KeyError, TypeError, ValueError, IndexError) as e:
         raise InputError(f"{path}: not a complete grasp result ({type(e).__name__}: {e})") from None
     rp = path.with_name(path.stem + REPLAY_SUFFIX)
-    if rp.exists():
-        sc.replay = load_replay(rp)
+    if rp.exists() and doc.get("execution") is not None and sc.q is not None:
+        replay = load_replay(rp)
+        if replay.q.ndim == 2 and replay.q.shape[1] == len(sc.q):
+            sc.replay = replay
     return sc
+
+
+def _load_as(src: str, o: dict):
+    """The object ``src`` at the result's scale: ``object.scale`` is the catalog's own scale
+    times the user's ``--scale``, so a catalog object is loaded once as it is and again scaled
+    by the ratio where they differ."""
+    from ..objects import load_object
+
+    obj = load_object(src, mass_kg=o["mass_kg"], friction=o["friction"])
+    if abs(obj.scale - float(o["scale"])) > 1e-9 * max(1.0, abs(obj.scale)):
+        obj = load_object(src, scale=float(o["scale"]) / obj.scale, mass_kg=o["mass_kg"], friction=o["friction"])
+    return obj
 
 
 def _fill_from_doc(sc: Scene, doc: dict) -> None:
@@ -188,12 +205,12 @@ def _pose_matrix(pose: dict) -> np.ndarray:
 
 
 def result_mesh(result):
-    """The mesh of a GraspResult's object where the query had it (None for a cloud file)."""
+    """The mesh of a GraspResult's object where the query had it (a cloud's collision model, or
+    None for a cloud without one)."""
     if result.model != "mesh":
-        return None
-    from ..objects import load_object
-
-    return _placed(load_object(result.object_source, scale=result.scale), result.to_json()["object"]["pose"])
+        return result.model_mesh
+    o = result.to_json()["object"]
+    return _placed(_load_as(result.object_source, o), o["pose"])
 
 
 def _placed(obj, pose: dict):

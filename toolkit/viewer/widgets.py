@@ -101,9 +101,11 @@ def read_spec(name: str, widgets: list[FieldWidget]) -> dict[str, Any]:
 
 
 def _step(default: float, lo: float | None, hi: float | None) -> float:
-    """A step a tenth of the default's order of magnitude (number boxes round to it)."""
-    ref = abs(default) or abs(hi or 0.0) or abs(lo or 0.0) or 1.0
-    return 10.0 ** (math.floor(math.log10(ref)) - 2)
+    """A step two orders of magnitude below the default (number boxes round typed values to
+    it); a default of 0 gets 1e-4, fine enough for small lengths and dampings."""
+    if default == 0:
+        return 1e-4
+    return 10.0 ** (math.floor(math.log10(abs(default))) - 2)
 
 
 def _yaml(v: Any) -> str:
