@@ -250,3 +250,30 @@ def test_a_contacts_only_search_goes_on_to_the_later_passes():
     assert run_query("ironmanmask", pipeline=first_only, seed=5, stages="contacts").grasp is None
     r = run_query("ironmanmask", pipeline=resolve_pipeline({"cloud": {"name": "scan"}}), seed=5, stages="contacts")
     assert r.grasp is not None and r.grasp.quality.accepted
+
+
+def test_contacts_on_completed_points_are_flagged():
+    """With mirror completion every contact says whether it came from completion, and those
+    that did are mirrored points (none of them is observed); without completion the key is
+    absent, as in shared/INTERFACE.md."""
+    from toolkit import run_query
+    from toolkit.pipeline import resolve_pipeline
+
+    seen_completed = False
+    for seed in range(4):
+        r = run_query("wheel", resolve_pipeline({"cloud": {"name": "scan", "complete": "mirror"}}), seed=seed,
+                      stages="contacts")
+        if r.grasp is None:
+            continue
+        cs = r.to_json()["grasp"]["contacts"]
+        assert all(isinstance(c["completed"], bool) for c in cs)
+        flags = np.array([c["completed"] for c in cs])
+        assert (flags == r.completed[r.grasp.cloud_indices]).all()
+        seen_completed |= flags.any()
+        if flags.any():
+            assert "completed (mirrored) points" in r.notes["contacts"]
+    assert seen_completed  # the wheel's far side is only ever completed
+    r = run_query("wheel", resolve_pipeline({"cloud": {"name": "scan"}}), seed=0, stages="contacts")
+    assert r.completed is None
+    if r.grasp is not None:
+        assert all("completed" not in c for c in r.to_json()["grasp"]["contacts"])

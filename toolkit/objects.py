@@ -93,7 +93,8 @@ class CloudConfig(StrategyConfig):
         "from the object centre",
     )
     complete: Literal["none", "mirror"] = Field(
-        "mirror", description="scan: complete the hidden side by mirror symmetry, or search the visible part only"
+        "none", description="scan: search the visible part only, or complete the hidden side by mirror symmetry "
+        "(contacts on mirrored points are flagged completed in the JSON)"
     )
     scan_noise: bool = Field(True, description="scan: sensor noise model on")
 
@@ -256,7 +257,8 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
     the mesh's faces, the viewpoint or the barycenter), or with ``cfg.normals == "face"`` each of
     a mesh's surface samples takes its own face's normal.  A cloud not sampled from a mesh (a
     file, a scan) is fitted over ``cfg.sensor_normals_radius_m``, and ``info["variation"]``
-    gets each point's surface variation (:func:`toolkit.cloud.radius_normals`).
+    gets each point's surface variation (:func:`toolkit.cloud.radius_normals`); a completed
+    scan's ``info["completed"]`` marks the mirrored points.
 
     Returns (points (n,3), normals (n,3), viewpoint or None)."""
     import time
@@ -306,9 +308,12 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
     if viewpoint is not None and cfg.complete == "mirror":
         from .cloud import mirror_complete
 
+        n_seen = len(pts)
         pts, normals, src = mirror_complete(pts, normals, viewpoint, sources=True)
         if variation is not None:
             variation = variation[src]
+        if info is not None:
+            info["completed"] = np.arange(len(pts)) >= n_seen
     if info is not None and variation is not None:
         info["variation"] = variation
     if timings is not None:

@@ -190,6 +190,7 @@ class _Query:
         cloud = self.contacts.cloud(self.obj, rng_cloud, td)
         timings.cloud, timings.normals = td["cloud"], td["normals"]
         res.n_points = len(cloud)
+        res.completed = self.contacts.completed
         if self.contacts.crease_dropped:
             cc = self.pipeline.cloud
             res.notes["cloud"] = (
@@ -284,6 +285,11 @@ class _Query:
     def finish(self) -> None:
         res = self.result
         res.frames = self.frames
+        if res.grasp is not None and res.completed is not None:
+            k = int(res.completed[np.asarray(res.grasp.cloud_indices, dtype=np.int64)].sum())
+            if k:
+                res.notes["contacts"] = (f"{k} of 6 contacts lie on completed (mirrored) points, not on observed "
+                                         "surface (cloud.complete: none searches what was seen)")
         if self.own_session:
             self.session.close()
         self.counts["pairs_tested"], self.counts["fc_pairs"] = self.sc.pairs_tested, self.sc.fc_pairs

@@ -91,6 +91,9 @@ class GraspResult:
     #: simulated seconds per wall-clock second of the execution, rendering excluded (not in
     #: the JSON), None when not executed
     realtime_factor: float | None = None
+    #: per point of the searched cloud, True where it came from shape completion (None: nothing
+    #: was completed); the JSON's ``contacts[].completed``
+    completed: Any = field(default=None, repr=False)
     #: a cloud's collision and physics model (trimesh.Trimesh, world frame; not in the JSON), None
     #: for a mesh object or a cloud with stage contacts only
     model_mesh: Any = field(default=None, repr=False)
@@ -126,7 +129,10 @@ class GraspResult:
             return []
         out = []
         for k, (side, finger) in enumerate((s, f) for s in SIDES for f in FINGERS):
-            out.append({"hand": side, "finger": finger, "point": _l(self.grasp.points[k]), "normal": _l(self.grasp.normals[k])})
+            c = {"hand": side, "finger": finger, "point": _l(self.grasp.points[k]), "normal": _l(self.grasp.normals[k])}
+            if self.completed is not None:
+                c["completed"] = bool(self.completed[int(self.grasp.cloud_indices[k])])
+            out.append(c)
         return out
 
     def to_json(self) -> dict[str, Any]:

@@ -94,6 +94,7 @@ class ContactStage:
                     "to search (raise cloud.max_surface_variation, or cloud.sensor_normals_radius_m for noisier clouds)"
                 )
         self.crease_dropped = 0
+        completed = info.get("completed")
         radius = self.crease_radius_m
         if obj.mesh is not None and cfg.name == "surface" and radius > 0:
             t = time.perf_counter()
@@ -107,6 +108,8 @@ class ContactStage:
                     "(cloud.crease_radius_m: 0 searches them all)"
                 )
             timings["normals"] = timings.get("normals", 0.0) + (time.perf_counter() - t) * 1e3
+        #: per point of the searched cloud: it came from shape completion (None: nothing completed)
+        self.completed = None if completed is None else completed[keep]
         return Cloud(pts[keep], normals[keep])
 
     @property

@@ -30,6 +30,7 @@ PATH_FRAMES = 120
 PLAY_FPS = 30.0
 HAND_RGB = {"right": (230, 40, 40), "left": (40, 110, 240)}
 MESH_RGB = (215, 140, 50)
+COMPLETED_RGB = (150, 150, 150)  # a contact on a point from shape completion: not observed
 STAGE_CHOICES = ("contacts", "ik", "plan", "execute")
 #: how long the robot's meshes wait for a first page before they load all the same (s)
 ROBOT_DELAY_S = 3.0
@@ -434,8 +435,9 @@ class Viewer:
         arrow = float(np.clip(0.15 * size, 0.03, 0.08))
         for i, label in enumerate(s.contact_labels):
             side, p, n = label.split()[0], s.contacts[i], s.contact_normals[i]
-            self._node(f"contact{i}", lambda i=i, side=side, p=p: sc.add_icosphere(
-                f"/query/contacts/{i}", radius=0.006, color=HAND_RGB[side], position=tuple(p)))
+            rgb = COMPLETED_RGB if label.endswith("(completed)") else HAND_RGB[side]
+            self._node(f"contact{i}", lambda i=i, rgb=rgb, p=p: sc.add_icosphere(
+                f"/query/contacts/{i}", radius=0.006, color=rgb, position=tuple(p)))
             self._node(f"label{i}", lambda i=i, label=label, p=p, n=n: sc.add_label(
                 f"/query/labels/{i}", label, position=tuple(p + 1.1 * arrow * n)))
         seg = np.stack([s.contacts, s.contacts + arrow * s.contact_normals], axis=1).astype(np.float32)

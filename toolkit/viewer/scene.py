@@ -47,6 +47,7 @@ class Scene:
     triplets: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)
     contacts: np.ndarray | None = None
     contact_normals: np.ndarray | None = None
+    contact_completed: np.ndarray | None = None  # (6,) bool: on points from shape completion
     mu: float = 0.4
     joint_names: list[str] | None = None
     q: np.ndarray | None = None
@@ -56,7 +57,9 @@ class Scene:
 
     @property
     def contact_labels(self) -> list[str]:
-        return [f"{s} {f}" for s in SIDES for f in FINGERS]
+        done = self.contact_completed if self.contact_completed is not None else np.zeros(6, bool)
+        return [f"{s} {f}" + (" (completed)" if done[i] else "")
+                for i, (s, f) in enumerate((s, f) for s in SIDES for f in FINGERS)]
 
     @property
     def size(self) -> float:
@@ -184,6 +187,8 @@ def _fill_from_doc(sc: Scene, doc: dict) -> None:
     if g is not None:
         sc.contacts = np.array([c["point"] for c in g["contacts"]], dtype=float)
         sc.contact_normals = np.array([c["normal"] for c in g["contacts"]], dtype=float)
+        if any("completed" in c for c in g["contacts"]):
+            sc.contact_completed = np.array([bool(c.get("completed")) for c in g["contacts"]])
         sc.mu = float(g["quality"]["mu"])
     ik = doc.get("ik")
     if ik is not None:
