@@ -277,3 +277,24 @@ def test_contacts_on_completed_points_are_flagged():
     assert r.completed is None
     if r.grasp is not None:
         assert all("completed" not in c for c in r.to_json()["grasp"]["contacts"])
+
+
+def test_views_are_fused_with_each_normal_towards_its_camera():
+    """cloud.views: one scan per camera, fused; every normal faces the camera that saw its
+    point, and both ends of the object are seen (a single view from the robot's side sees one)."""
+    from toolkit.errors import ConfigError
+    from toolkit.objects import CloudConfig, load_object, make_cloud
+    from toolkit.pipeline import resolve_pipeline
+
+    obj = load_object("rugbyball", position=np.array([0.0, 0.55, 0.3]))
+    cams = [[0.0, -0.15, 0.9], [0.0, 1.45, 0.8]]
+    pts, normals, viewpoint = make_cloud(obj, CloudConfig(name="scan", views=cams), np.random.default_rng(0))
+    assert viewpoint is None  # several: nothing to complete from
+    one, _, _ = make_cloud(obj, CloudConfig(name="scan", camera_m=cams[0]), np.random.default_rng(0))
+    assert len(pts) > 1.5 * len(one)
+    facing = np.stack([((np.asarray(c) - pts) * normals).sum(axis=1) > 0 for c in cams])
+    assert facing.any(axis=0).mean() > 0.99  # each normal faces one camera at least
+    far = (pts[:, 1] > obj.position[1] + 0.02).mean()
+    assert far > 0.2  # the far side is in the cloud
+    with pytest.raises(ConfigError, match="cloud.views"):
+        resolve_pipeline({"cloud": {"name": "scan", "views": [[0.0, 1.0]]}})

@@ -96,7 +96,8 @@ def estimate_normals(
 
     Orientation, in order of preference:
     ``reference_normals`` (n,3): flip each normal to agree with it (mesh face normals);
-    ``viewpoint`` (3,): flip towards the sensor (single-view scans see only outward faces);
+    ``viewpoint`` (3,), or (n, 3) per point for fused views: flip towards the sensor that saw the
+    point (a scan sees only outward faces);
     otherwise away from the barycenter, then made consistent over the k-NN graph
     (open3d's tangent-plane propagation) so concave parts are not flipped wholesale.
     """

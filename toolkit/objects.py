@@ -9,9 +9,10 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
+from annotated_types import Len
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
@@ -61,10 +62,11 @@ class CloudConfig(StrategyConfig):
         "import)"
     )
     normals_k: int = Field(12, ge=5, le=100, description="neighbours of the least-squares plane fit")
-    sensor_normals_radius_m: float = Field(
-        0.0, ge=0, le=0.1, description="clouds not sampled from a mesh (files, scans): the plane fit takes the "
-        "neighbours within this radius (at most 150), wide enough to average a sensor's noise out (e.g. 0.02 for a "
-        "dense fused cloud; 0, the default: the k-NN fit over normals_k)",
+    sensor_normals_radius_m: float | None = Field(
+        None, ge=0, le=0.1, description="clouds not sampled from a mesh (files, scans): the plane fit takes the "
+        "neighbours within this radius (at most 150), wide enough to average a sensor's noise out (0: the k-NN fit "
+        "over normals_k; null: 0.02 for cloud files and scans of several views, the k-NN fit for a single view, "
+        "too sparse at 1 m for it)",
     )
     max_surface_variation: float = Field(
         0.02, gt=0, le=1 / 3, description="with sensor_normals_radius_m: points whose fit's surface variation (least "
@@ -91,6 +93,11 @@ class CloudConfig(StrategyConfig):
         None, min_length=3, max_length=3,
         description="scan: camera position in the world frame (toolkit grasp --camera X,Y,Z); null: camera_offset_m "
         "from the object centre",
+    )
+    views: list[Annotated[list[float], Len(3, 3)]] | None = Field(
+        None, min_length=1, max_length=8,
+        description="scan: several cameras' positions in the world frame, their scans fused into one cloud, each "
+        "point's normal turned towards the camera that saw it (not completed; overrides camera_m)",
     )
     complete: Literal["none", "mirror"] = Field(
         "none", description="scan: search the visible part only, or complete the hidden side by mirror symmetry "
@@ -251,6 +258,18 @@ def load_object(
                         DEFAULT_FRICTION if friction is None else float(friction))
 
 
+#: the normal fit's radius of a dense sensor cloud when cloud.sensor_normals_radius_m is null
+DENSE_CLOUD_NORMALS_RADIUS_M = 0.02
+
+
+def sensor_radius(obj: LoadedObject, cfg: CloudConfig) -> float:
+    """The radius of the normal fit of a cloud not sampled from a mesh (0: the k-NN fit)."""
+    if cfg.sensor_normals_radius_m is not None:
+        return float(cfg.sensor_normals_radius_m)
+    several = cfg.name == "scan" and obj.mesh is not None and cfg.views is not None and len(cfg.views) > 1
+    return DENSE_CLOUD_NORMALS_RADIUS_M if obj.mesh is None or several else 0.0
+
+
 def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, timings: dict | None = None,
                info: dict | None = None):
     """Points and outward normals of the cloud to search: a least-squares plane fit (oriented by
@@ -269,15 +288,21 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
 
         open3d()  # the import (slow, once per process) is not the normals' time
     t0 = time.perf_counter()
-    viewpoint = None
+    viewpoint = seen_from = None  # seen_from: (3,) or, for fused views, (n, 3) per point
     ref = None
     if obj.mesh is not None and cfg.name == "scan":
         from .scan import synthetic_scan
 
         centre = obj.position
-        cam = np.asarray(cfg.camera_m, float) if cfg.camera_m is not None else centre + np.asarray(cfg.camera_offset_m, float)
-        scan = synthetic_scan(obj.mesh, cam, centre, rng, noise=cfg.scan_noise)
-        pts, viewpoint = scan.points, scan.viewpoint
+        if cfg.views:
+            scans = [synthetic_scan(obj.mesh, np.asarray(v, float), centre, rng, noise=cfg.scan_noise) for v in cfg.views]
+            pts = np.vstack([s.points for s in scans])
+            seen_from = np.vstack([np.broadcast_to(s.viewpoint, s.points.shape) for s in scans])
+        else:
+            cam = np.asarray(cfg.camera_m, float) if cfg.camera_m is not None else centre + np.asarray(cfg.camera_offset_m, float)
+            scan = synthetic_scan(obj.mesh, cam, centre, rng, noise=cfg.scan_noise)
+            pts, viewpoint = scan.points, scan.viewpoint
+            seen_from = viewpoint
     elif obj.mesh is not None:
         import trimesh
 
@@ -300,11 +325,11 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
     variation = None
     if face_normals:
         normals = ref / np.linalg.norm(ref, axis=1, keepdims=True)
-    elif sensor and cfg.sensor_normals_radius_m > 0:
-        normals, variation = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=viewpoint,
-                                              radius_m=cfg.sensor_normals_radius_m, with_variation=True)
+    elif sensor and sensor_radius(obj, cfg) > 0:
+        normals, variation = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=seen_from,
+                                              radius_m=sensor_radius(obj, cfg), with_variation=True)
     else:
-        normals = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=viewpoint)
+        normals = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=seen_from)
     if viewpoint is not None and cfg.complete == "mirror":
         from .cloud import mirror_complete
 

@@ -35,7 +35,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .contacts.search import SearchCounts, TripletExclusion
-from .objects import LoadedObject, load_object
+from .objects import LoadedObject, load_object, sensor_radius
 from .pipeline import FAIL_ORDER, Pipeline, resolve_pipeline, stages_upto
 from .result import GraspResult, SearchTrace, Timings
 from .robot.description import FINGERS, SIDES, RobotDescription, default_description
@@ -201,7 +201,7 @@ class _Query:
             cc = self.pipeline.cloud
             res.notes["normals"] = (
                 f"{self.contacts.unreliable_dropped} of {len(self.contacts.whole_cloud[0])} point(s) are not searched: "
-                f"their normal fit over {cc.sensor_normals_radius_m * 1e3:.0f} mm has a surface variation above "
+                f"their normal fit over {sensor_radius(self.obj, cc) * 1e3:.0f} mm has a surface variation above "
                 f"{cc.max_surface_variation:g} (an edge, a corner or noise)"
             )
         self.passed("cloud")

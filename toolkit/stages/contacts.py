@@ -19,7 +19,7 @@ from ..cloud import MIN_POINTS, Cloud, near_mesh_creases
 from ..contacts.search import SearchCounts, TripletExclusion, candidate_grasps
 from ..contacts.types import Approach, Grasp, SearchContext
 from ..errors import CloudError
-from ..objects import LoadedObject, make_cloud
+from ..objects import LoadedObject, make_cloud, sensor_radius
 from ..robot.description import load_fingertips
 
 
@@ -90,7 +90,7 @@ class ContactStage:
             if keep.sum() < MIN_POINTS:
                 raise CloudError(
                     f"{obj.source}: {int(keep.sum())} of {len(pts)} points have a reliable normal (surface variation "
-                    f"at most {cfg.max_surface_variation:g} over {cfg.sensor_normals_radius_m * 1e3:.0f} mm): too few "
+                    f"at most {cfg.max_surface_variation:g} over {sensor_radius(obj, cfg) * 1e3:.0f} mm): too few "
                     "to search (raise cloud.max_surface_variation, or cloud.sensor_normals_radius_m for noisier clouds)"
                 )
         self.crease_dropped = 0
