@@ -103,3 +103,37 @@ def test_a_noisy_cloud_file_is_planned_and_the_grasp_exists_on_the_true_mesh(tmp
     v = verify_grasp(doc, placed)
     assert v.ok, v.why()
     assert v.path_states > 50 and max(v.contact_error_m) < 0.005
+
+
+def test_several_view_files_of_one_object_are_fused(tmp_path):
+    """objects: [{paths: [...], viewpoints: [...]}] (shared/INTERFACE.md): two scans of the rugby
+    ball saved as files are one object, each point's normal turned towards its own camera, and
+    a grasp is found on the fused cloud; lengths that differ are one ConfigError line."""
+    from toolkit.errors import ConfigError
+    from toolkit.experiment import build_experiment
+    from toolkit.objects import CloudConfig, load_object, make_cloud
+    from toolkit.scan import synthetic_scan
+
+    true = load_object("rugbyball")
+    cams = [true.position + [0.0, -0.7, 0.6], true.position + [0.0, 0.9, 0.5]]
+    rng = np.random.default_rng(0)
+    for name, cam in zip(("front.npy", "back.npy"), cams):
+        np.save(tmp_path / name, synthetic_scan(true.mesh, cam, true.position, rng).points)
+    raw = {"name": "v", "objects": [{"paths": ["front.npy", "back.npy"], "viewpoints": [c.tolist() for c in cams]}],
+           "trials": 1, "stages": "contacts"}
+    exp = build_experiment(raw, tmp_path / "v.yaml")
+    ref = exp.objects[0]
+    assert ref.label == "front+back" and ref.kind == "views"
+    obj = ref.load()
+    assert obj.seen_from.shape == obj.points.shape
+    pts, normals, _ = make_cloud(obj, CloudConfig(), np.random.default_rng(0))
+    assert (((obj.seen_from - pts) * normals).sum(axis=1) > 0).all()  # each towards its camera
+    from toolkit import run_query
+
+    assert run_query(obj, stages="contacts", seed=0).success
+    bad = {**raw, "objects": [{"paths": ["front.npy", "back.npy"], "viewpoints": [cams[0].tolist()]}]}
+    with pytest.raises(ConfigError, match=r"objects\[0\].viewpoints: 1 viewpoints for 2 paths"):
+        build_experiment(bad, tmp_path / "v.yaml")
+    both = {**raw, "objects": [{"path": "front.npy", "paths": ["back.npy"], "viewpoints": [cams[0].tolist()]}]}
+    with pytest.raises(ConfigError, match="not both or neither"):
+        build_experiment(both, tmp_path / "v.yaml")

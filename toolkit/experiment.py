@@ -116,7 +116,9 @@ class ObjectSpec(BaseModel):
     """One entry of ``objects:`` in its long form."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-    path: str = Field(min_length=1)
+    path: str | None = Field(None, min_length=1)
+    paths: list[str] | None = Field(None, min_length=1, description="point-cloud files: views of one object, fused")
+    viewpoints: list[list[float]] | None = Field(None, description="with paths: each file's camera position (its coordinates)")
     scale: float | None = Field(None, gt=0, allow_inf_nan=False)
     mass: float | None = Field(None, gt=0, allow_inf_nan=False, description="kg")
     friction: float | None = Field(None, gt=0, le=MAX_FRICTION, allow_inf_nan=False, description="Coulomb coefficient")
@@ -152,10 +154,12 @@ class ObjectRef:
     ref: str  # as written in the file
     scale: float | None
     base_dir: str  # the experiment file's folder (relative paths)
-    kind: Literal["catalog", "file", "generated"]
+    kind: Literal["catalog", "file", "generated", "views"]
     mass_kg: float | None = None  # the object's true mass and friction (None: the catalog's or the default)
     friction: float | None = None
     seed_label: str | None = None  # the label the trial seeds come from (default: label)
+    paths: tuple[str, ...] | None = None  # kind views: the files (as written) and their viewpoints
+    viewpoints: tuple[tuple[float, ...], ...] | None = None
 
     def load(self):
         """The :class:`~toolkit.objects.LoadedObject` (placed at the workspace point), loaded once
@@ -163,7 +167,12 @@ class ObjectRef:
         trial of a serial run, by every trial of a worker (a file changed meanwhile is not read
         again by that process)."""
         obj = _LOADED.pop(self, None)
-        if obj is None:
+        if obj is None and self.kind == "views":
+            from .objects import load_views
+
+            obj = load_views(list(self.paths), [list(v) for v in self.viewpoints], scale=self.scale,
+                             base_dir=Path(self.base_dir), mass_kg=self.mass_kg, friction=self.friction)
+        elif obj is None:
             from .objects import load_object
 
             obj = load_object(self.ref, scale=self.scale, base_dir=Path(self.base_dir), mass_kg=self.mass_kg,
@@ -177,6 +186,9 @@ class ObjectRef:
         d: dict[str, Any] = {"label": self.label, "ref": self.ref, "kind": self.kind}
         if self.kind == "file":
             d["path"] = str(Path(self.base_dir) / self.ref) if not Path(self.ref).is_absolute() else self.ref
+        if self.kind == "views":
+            d["paths"] = [str(Path(self.base_dir) / p) if not Path(p).is_absolute() else p for p in self.paths]
+            d["viewpoints"] = [list(v) for v in self.viewpoints]
         if self.scale is not None:
             d["scale"] = self.scale
         if self.mass_kg is not None:
@@ -387,6 +399,25 @@ def _objects(items: list[Any], base_dir: Path, where: str, check: bool, stages: 
                 raise ConfigError(_format(key, e, ObjectSpec, sep=".")) from None
         else:
             raise ConfigError(f"{key}: expected a catalog name, a path or {{path: ..., scale: ..., mass: ..., friction: ...}}, got {item!r}")
+        if (spec.path is None) == (spec.paths is None):
+            raise ConfigError(f"{key}: give path (one object) or paths (views of one object), not both or neither")
+        if spec.paths is not None:
+            vps = spec.viewpoints or []
+            if len(vps) != len(spec.paths):
+                raise ConfigError(f"{key}.viewpoints: {len(vps)} viewpoints for {len(spec.paths)} paths; give one per file")
+            for j, (f, v) in enumerate(zip(spec.paths, vps)):
+                if not (base_dir / f if not Path(f).is_absolute() else Path(f)).exists():
+                    raise ConfigError(f"{key}.paths[{j}]: {f!r}: no such file")
+                if len(v) != 3:
+                    raise ConfigError(f"{key}.viewpoints[{j}]: expected [x, y, z], got {v!r}")
+            label = "+".join(Path(f).stem for f in spec.paths)
+            if spec.scale is not None:
+                label = f"{label}@{spec.scale:g}"
+            refs.append(ObjectRef(label, spec.paths[0], spec.scale, str(base_dir), "views", spec.mass, spec.friction,
+                                  paths=tuple(spec.paths), viewpoints=tuple(tuple(float(x) for x in v) for v in vps)))
+            continue
+        if spec.viewpoints is not None:
+            raise ConfigError(f"{key}.viewpoints: only with paths (several views of one object)")
         p = Path(spec.path)
         full = p if p.is_absolute() else base_dir / p
         if full.exists():

@@ -40,6 +40,8 @@ class LoadedObject:
     normals: np.ndarray | None  # (n,3) world, when the file carries them
     mass_kg: float = DEFAULT_MASS_KG
     friction: float = DEFAULT_FRICTION
+    #: (n,3) world: the viewpoint each point was seen from, for clouds fused from several views
+    seen_from: np.ndarray | None = None
 
     @property
     def position(self) -> np.ndarray:
@@ -156,6 +158,56 @@ def _read_cloud_file(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
         raise InputError(f"{path}: cannot read point cloud ({type(e).__name__}: {e})") from None
 
 
+def load_views(
+    paths: list[str],
+    viewpoints: list[list[float]],
+    scale: float | None = None,
+    position: np.ndarray | None = None,
+    base_dir: Path | None = None,
+    mass_kg: float | None = None,
+    friction: float | None = None,
+) -> LoadedObject:
+    """Several point-cloud files of one object fused into one cloud, each file seen from its
+    viewpoint (in the files' coordinates, as a PCD's VIEWPOINT): every point keeps the viewpoint
+    it was seen from (``seen_from``), towards which its normal is turned.  Placed as
+    :func:`load_object` places one file.  Raises InputError naming the file at fault, or when
+    the lists' lengths differ."""
+    if len(paths) != len(viewpoints):
+        raise InputError(f"paths: {len(paths)} files but {len(viewpoints)} viewpoints; give one viewpoint per file")
+    if not paths:
+        raise InputError("paths: no file")
+    parts, seen = [], []
+    s = scale if scale is not None else 1.0
+    for path, vp in zip(paths, viewpoints):
+        one = load_object(path, scale=scale, position=np.zeros(3), base_dir=base_dir)
+        if one.points is None:
+            raise InputError(f"{path}: a mesh; paths: lists point-cloud files (views of one object)")
+        vp = np.asarray(vp, dtype=float)
+        if vp.shape != (3,) or not np.isfinite(vp).all():
+            raise InputError(f"{path}: its viewpoint must be three numbers, got {vp.tolist()}")
+        pts = one.points - one.pose[:3, 3]  # back to file coordinates times scale
+        parts.append(pts)
+        seen.append(np.broadcast_to(vp * s, pts.shape))
+    pts = np.vstack(parts)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    if position is None:
+        from .robot.description import default_description
+
+        position = default_description().object_position
+    t = np.asarray(position, float) - 0.5 * (lo + hi)
+    pose = np.eye(4)
+    pose[:3, 3] = t
+    viewpoints_world = np.vstack(seen) + t
+    inside = np.all((viewpoints_world >= lo + t) & (viewpoints_world <= hi + t), axis=1)
+    if inside.any():
+        k = int(np.flatnonzero(inside)[0])
+        raise InputError(f"viewpoints: {viewpoints_world[k] - t} lies inside the object's bounding box; a camera sees "
+                         "the object from outside")
+    return LoadedObject(Path(paths[0]).stem, "+".join(paths), float(s), pose, None, pts + t, None,
+                        DEFAULT_MASS_KG if mass_kg is None else float(mass_kg),
+                        DEFAULT_FRICTION if friction is None else float(friction), seen_from=viewpoints_world)
+
+
 def load_object(
     ref: str,
     scale: float | None = None,
@@ -267,6 +319,7 @@ def sensor_radius(obj: LoadedObject, cfg: CloudConfig) -> float:
     if cfg.sensor_normals_radius_m is not None:
         return float(cfg.sensor_normals_radius_m)
     several = cfg.name == "scan" and obj.mesh is not None and cfg.views is not None and len(cfg.views) > 1
+    several = several or obj.seen_from is not None
     return DENSE_CLOUD_NORMALS_RADIUS_M if obj.mesh is None or several else 0.0
 
 
@@ -313,6 +366,7 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
     else:
         pts = obj.points
         ref = obj.normals
+        seen_from = obj.seen_from
     pts = check_points(pts, obj.source)
     ext = pts.max(axis=0) - pts.min(axis=0)
     if ext.max() < cfg.min_extent_m:

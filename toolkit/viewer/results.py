@@ -95,14 +95,18 @@ class ResultsFolder:
         if o is None or v is None:
             raise InputError(f"{self.path / 'config.resolved.yaml'}: has no object {row['object']!r} or "
                              f"variant {row['variant']!r} (written by another version?)")
-        if "path" in o:
+        views = {}
+        if "paths" in o:
+            ref, kind = str(o["paths"][0]), "views"
+            views = {"paths": tuple(map(str, o["paths"])), "viewpoints": tuple(tuple(map(float, v)) for v in o["viewpoints"])}
+        elif "path" in o:
             ref, kind = str(o["path"]), "file"
         elif o.get("kind") in ("catalog", "generated"):
             ref, kind = str(o["ref"]), o["kind"]
         else:
             raise InputError(f"{row['object']}: this object cannot be replayed in the viewer (kind {o.get('kind')!r})")
         obj = ObjectRef(label=str(o["label"]), ref=ref, scale=o.get("scale"), base_dir="", kind=kind,
-                        mass_kg=o.get("mass"), friction=o.get("friction"))
+                        mass_kg=o.get("mass"), friction=o.get("friction"), **views)
         return TrialReplay(obj, str(row["variant"]), dict(v["pipeline"]), int(row["seed"]),
                            tuple(self.config.get("stages") or ("contacts", "ik", "plan", "execute")))
 
