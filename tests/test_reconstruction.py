@@ -137,3 +137,17 @@ def test_several_view_files_of_one_object_are_fused(tmp_path):
     both = {**raw, "objects": [{"path": "front.npy", "paths": ["back.npy"], "viewpoints": [cams[0].tolist()]}]}
     with pytest.raises(ConfigError, match="not both or neither"):
         build_experiment(both, tmp_path / "v.yaml")
+
+
+def test_bench_clouds_counts_grasps_that_exist_on_the_true_mesh():
+    from toolkit.bench import bench_clouds
+    from toolkit.errors import ConfigError
+
+    rows = bench_clouds("rugbyball", generated=0, seeds=2, setups="robot:mirror,robot+far")
+    assert [(r["views"], r["complete"]) for r in rows] == [("robot", "mirror"), ("robot+far", "none")]
+    for r in rows:
+        assert r["queries"] == 2 and 0 <= r["valid"] <= r["grasps"] <= 2
+    assert rows[0]["valid"] == 0  # the mirrored thumbs are centimetres off the true surface
+    assert rows[1]["grasps"] >= 1
+    with pytest.raises(ConfigError, match="--setups"):
+        bench_clouds("rugbyball", generated=0, seeds=1, setups="side:none")

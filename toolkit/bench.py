@@ -16,7 +16,7 @@ import numpy as np
 
 from .cloud import Cloud, estimate_normals
 from .contacts.types import SearchContext
-from .errors import ConfigError
+from .errors import ConfigError, ToolkitError
 from .paths import data_dir
 from .robot.description import default_description
 from .strategies import APPROACH, IK, SLICER
@@ -531,8 +531,6 @@ def _run_in_fresh_process(experiment: Path, result: Path) -> dict:
     import subprocess
     import sys
 
-    from .errors import ToolkitError
-
     t0 = time.perf_counter()
     p = subprocess.run(
         [sys.executable, "-c", _RUN_ONCE, str(experiment), str(result)], capture_output=True, text=True
@@ -668,3 +666,69 @@ def _e2e_summary(label: str, qs: list[dict], startup_ms: list[float], over_ms: l
     out["cold_startup_ms"] = float(np.median(startup_ms)) if startup_ms else float("nan")
     out["cold_over_warm_ms"] = float(np.median(over_ms)) if over_ms else float("nan")
     return out
+
+
+#: camera offsets from the object's centre of the cloud benchmark's views (world axes; the robot
+#: is on the -y side)
+CLOUD_VIEWS = {"robot": (0.0, -0.7, 0.6), "above": (0.05, 0.1, 0.9), "far": (0.0, 0.9, 0.5)}
+CLOUD_SETUPS = (("robot", "none"), ("robot", "mirror"), ("above", "none"), ("far", "none"),
+                ("robot+far", "none"), ("robot+above+far", "none"))
+
+
+def bench_clouds(objects: str = "all", generated: int = 12, gen_seed: int = 3000, seeds: int = 3,
+                 stage: str = "contacts", setups: str = "all") -> list[dict]:
+    """Synthetic scans as a depth camera gives them -- single views from the robot's side, from
+    above and from the far side, with and without mirror completion, and fused views -- and
+    each reported grasp held against the true mesh (:func:`toolkit.verify.verify_grasp`:
+    contacts within 5 mm, normals within 20 deg, with stage plan the path clear of the true
+    object). Rows per set and setup: queries, grasps, valid grasps, their share, the median time."""
+    from .catalog import catalog_names
+    from .generated import generated_set
+    from .objects import load_object
+    from .pipeline import resolve_pipeline, stages_upto
+    from .query import run_query
+    from .stages import Session
+    from .verify import verify_grasp
+
+    st = stages_upto(stage)
+    chosen = CLOUD_SETUPS if setups == "all" else tuple(
+        (s.split(":")[0], s.split(":")[1] if ":" in s else "none") for s in setups.split(","))
+    for view, complete in chosen:
+        if any(v not in CLOUD_VIEWS for v in view.split("+")) or complete not in ("none", "mirror"):
+            raise ConfigError(f"--setups: {view}:{complete}: expected views from {', '.join(CLOUD_VIEWS)} joined by +, "
+                              "and :none or :mirror")
+    names = [] if objects == "none" else catalog_names() if objects == "all" else [s.strip() for s in objects.split(",") if s.strip()]
+    sets = [("catalog", n) for n in names] + [("generated", g.name) for g in (generated_set(generated, gen_seed) if generated else [])]
+    session = Session() if len(st) > 1 else None
+    rows = []
+    try:
+        for view, complete in chosen:
+            per_set: dict[str, list] = {}
+            for set_name, name in sets:
+                obj = load_object(name)
+                cams = [(obj.position + np.asarray(CLOUD_VIEWS[v])).tolist() for v in view.split("+")]
+                cloud = {"name": "scan", "complete": complete, "min_extent_m": 0.0}
+                cloud.update({"views": cams} if len(cams) > 1 else {"camera_m": cams[0]})
+                pipe = resolve_pipeline({"cloud": cloud})
+                for seed in range(seeds):
+                    t = time.perf_counter()
+                    try:
+                        r = run_query(obj, pipe, seed=seed, stages=st, session=session)
+                    except ToolkitError:  # a view that sees too little of the object: no grasp
+                        per_set.setdefault(set_name, []).append((False, False, time.perf_counter() - t))
+                        continue
+                    dt = time.perf_counter() - t
+                    ok = bool(r.success)
+                    valid = ok and verify_grasp(r.to_json(), obj.mesh).ok
+                    per_set.setdefault(set_name, []).append((ok, valid, dt))
+            for set_name, qs in per_set.items():
+                n_ok = sum(q[0] for q in qs)
+                n_valid = sum(q[1] for q in qs)
+                rows.append({"set": set_name, "views": view, "complete": complete, "queries": len(qs), "grasps": n_ok,
+                             "valid": n_valid, "valid_of_queries_%": round(100.0 * n_valid / len(qs), 1),
+                             "valid_of_grasps_%": round(100.0 * n_valid / n_ok, 1) if n_ok else None,
+                             "median_s": round(float(np.median([q[2] for q in qs])), 3)})
+    finally:
+        if session is not None:
+            session.close()
+    return rows

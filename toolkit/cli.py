@@ -488,6 +488,32 @@ def bench_plan(
     _emit(rows, as_json, f"plan stage, {what} ({seeds} seeds per object{', executed' if execute else ''})")
 
 
+@bench_app.command("clouds")
+def bench_clouds(
+    objects: str = typer.Option("all", help="catalog names, comma separated, 'all' or 'none'"),
+    generated: int = typer.Option(12, min=0, help="shapes of the generated set (toolkit.generated)"),
+    gen_seed: int = typer.Option(3000, "--gen-seed", min=0, help="seed of the generated set"),
+    seeds: int = typer.Option(3, min=1, help="queries per object and setup"),
+    stages: str = typer.Option("contacts", "--stages", help="run up to and including: contacts|ik|plan|execute"),
+    setups: str = typer.Option("all", help="views:completion, comma separated (robot:none, robot:mirror, robot+far, ...)"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Synthetic scans (single views with and without completion, fused views) and how many of
+    their grasps exist on the true mesh (contacts 5 mm, normals 20 deg, the path clear)."""
+    from .errors import ToolkitError
+
+    with stdout_to_stderr(as_json):
+        try:
+            from .bench import bench_clouds as run
+            from .pipeline import stages_upto
+
+            stages_upto(stages)
+            rows = run(objects, generated, gen_seed, seeds, stages, setups)
+        except ToolkitError as e:
+            _fail(str(e))
+    _emit(rows, as_json, "scans held against the true mesh")
+
+
 @bench_app.command("view")
 def bench_view(
     object: str = typer.Option("rugbyball", "--object", help="catalog name or file the viewer opens"),

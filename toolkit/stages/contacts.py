@@ -108,6 +108,9 @@ class ContactStage:
                     "(cloud.crease_radius_m: 0 searches them all)"
                 )
             timings["normals"] = timings.get("normals", 0.0) + (time.perf_counter() - t) * 1e3
+        if keep.sum() < MIN_POINTS:
+            raise CloudError(f"{obj.source}: {int(keep.sum())} of {len(pts)} points lie above the support and have a "
+                             f"reliable normal: too few to search (at least {MIN_POINTS})")
         #: per point of the searched cloud: it came from shape completion (None: nothing completed)
         self.completed = None if completed is None else completed[keep]
         return Cloud(pts[keep], normals[keep])

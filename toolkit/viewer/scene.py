@@ -134,8 +134,6 @@ def load_result_file(path: str | Path) -> Scene:
     """The scene of a result file: the object is loaded again from ``object.source`` and placed
     by ``object.pose``; ``<stem>_replay.npz`` beside it (``toolkit grasp --out``) gives the
     execution.  Raises :class:`InputError` naming the file for anything that is not such a result."""
-    from ..objects import load_object
-
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
