@@ -34,6 +34,9 @@ COMPLETED_RGB = (150, 150, 150)  # a contact on a point from shape completion: n
 STAGE_CHOICES = ("contacts", "ik", "plan", "execute")
 #: how long the robot's meshes wait for a first page before they load all the same (s)
 ROBOT_DELAY_S = 3.0
+#: then, once a page has connected, how long it has to draw the panel, object and contacts
+#: before the robot's meshes load (s); sooner, they hold its first picture back
+ROBOT_GRACE_S = 2.0
 #: the camera's offset from what it looks at: in front of the robot, above and to its right
 CAMERA_OFFSET_M = np.array([0.45, 0.9, 0.45])
 
@@ -452,7 +455,7 @@ class Viewer:
     # ------------------------------------------------------------------ robot
     def _load_robot(self) -> None:
         if self._client.wait(ROBOT_DELAY_S):
-            time.sleep(0.5)  # the new page's first messages (panel, object, contacts) go out first
+            time.sleep(ROBOT_GRACE_S)  # the new page draws its panel, object and contacts first
         if self._closing:
             self.robot_ready.set()
             return
