@@ -151,3 +151,33 @@ def test_bench_clouds_counts_grasps_that_exist_on_the_true_mesh():
     assert rows[1]["grasps"] >= 1
     with pytest.raises(ConfigError, match="--setups"):
         bench_clouds("rugbyball", generated=0, seeds=1, setups="side:none")
+
+
+def _write_pcd(path, pts, viewpoint="0 0 0 1 0 0 0"):
+    head = (f"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {len(pts)}\n"
+            f"HEIGHT 1\nVIEWPOINT {viewpoint}\nPOINTS {len(pts)}\nDATA ascii\n")
+    path.write_text(head + "\n".join(" ".join(f"{x:.6f}" for x in p) for p in pts) + "\n")
+
+
+def test_a_pcd_viewpoint_is_where_its_points_were_seen_from(tmp_path):
+    """A PCD's VIEWPOINT places its camera: the normals face it (and mirror completion may use
+    it); the default VIEWPOINT says nothing and is ignored."""
+    from toolkit.objects import CloudConfig, load_object, make_cloud, pcd_viewpoint
+    from toolkit.scan import synthetic_scan
+
+    true = load_object("rugbyball")
+    cam = true.position + np.array([0.0, -0.7, 0.6])
+    pts = synthetic_scan(true.mesh, cam, true.position, np.random.default_rng(0)).points
+    f = tmp_path / "view.pcd"
+    _write_pcd(f, pts, f"{cam[0]} {cam[1]} {cam[2]} 1 0 0 0")
+    assert np.allclose(pcd_viewpoint(f), cam)
+    obj = load_object(str(f))
+    assert np.allclose(obj.seen_from[0], cam + obj.pose[:3, 3])  # placed with the points
+    p, n, viewpoint = make_cloud(obj, CloudConfig(), np.random.default_rng(0))
+    assert np.allclose(viewpoint, obj.seen_from[0])
+    assert (((viewpoint - p) * n).sum(axis=1) > 0).all()
+    done, _, _ = make_cloud(obj, CloudConfig(complete="mirror"), np.random.default_rng(0))
+    assert len(done) > len(p)  # completed from the file's own viewpoint
+    g = tmp_path / "plain.pcd"
+    _write_pcd(g, pts)
+    assert pcd_viewpoint(g) is None and load_object(str(g)).seen_from is None

@@ -237,7 +237,7 @@ def load_object(
     path = Path(ref)
     if base_dir is not None and not path.is_absolute():
         path = Path(base_dir) / path
-    mesh = points = normals = None
+    mesh = points = normals = camera = None
     if not path.exists() and ref in catalog_names():
         e = get_entry(ref)
         mesh = e.load_mesh()  # scaled, rotated, bbox centre at the origin, vertices merged
@@ -289,6 +289,7 @@ def load_object(
             raise InputError(f"{ref}: the mesh has no faces")
         points, normals = _read_cloud_file(path)
         points = check_points(points, ref)
+        camera = pcd_viewpoint(path) if suf == ".pcd" else None
         if normals is not None and (normals.shape != points.shape or not np.isfinite(normals).all()):
             normals = None
     local = (mesh.vertices if mesh is not None else points) * s @ rot.T
@@ -304,10 +305,33 @@ def load_object(
         points = local + t
         if normals is not None:
             normals = normals @ rot.T
+    seen_from = None
+    if mesh is None and camera is not None:
+        seen_from = np.broadcast_to(camera * s @ rot.T + t, points.shape).copy()
     pose[:3, :3] = rot  # the reported pose is rigid; scale is reported apart
     return LoadedObject(name, ref, float(s), pose, mesh, points, normals,
                         DEFAULT_MASS_KG if mass_kg is None else float(mass_kg),
-                        DEFAULT_FRICTION if friction is None else float(friction))
+                        DEFAULT_FRICTION if friction is None else float(friction), seen_from=seen_from)
+
+
+def pcd_viewpoint(path: Path) -> np.ndarray | None:
+    """The camera position of a PCD file's ``VIEWPOINT`` header (its coordinates), or None when
+    the header has none or the default one (``0 0 0 1 0 0 0``, which writers put in whatever the
+    cloud's frame: no evidence of where the camera was)."""
+    try:
+        with open(path, "rb") as f:
+            for _ in range(20):
+                line = f.readline().decode("ascii", "replace").split()
+                if not line or line[0] == "DATA":
+                    return None
+                if line[0] == "VIEWPOINT" and len(line) == 8:
+                    v = np.array([float(x) for x in line[1:]])
+                    if not np.isfinite(v).all() or np.allclose(v, [0, 0, 0, 1, 0, 0, 0]):
+                        return None
+                    return v[:3]
+    except (OSError, ValueError):
+        return None
+    return None
 
 
 #: the normal fit's radius of a dense sensor cloud when cloud.sensor_normals_radius_m is null
@@ -319,7 +343,8 @@ def sensor_radius(obj: LoadedObject, cfg: CloudConfig) -> float:
     if cfg.sensor_normals_radius_m is not None:
         return float(cfg.sensor_normals_radius_m)
     several = cfg.name == "scan" and obj.mesh is not None and cfg.views is not None and len(cfg.views) > 1
-    several = several or obj.seen_from is not None
+    if obj.seen_from is not None:  # a file with its camera(s): one camera is a single sparse view
+        return DENSE_CLOUD_NORMALS_RADIUS_M if len(np.unique(obj.seen_from, axis=0)) > 1 else 0.0
     return DENSE_CLOUD_NORMALS_RADIUS_M if obj.mesh is None or several else 0.0
 
 
@@ -367,6 +392,8 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
         pts = obj.points
         ref = obj.normals
         seen_from = obj.seen_from
+        if seen_from is not None and len(np.unique(seen_from, axis=0)) == 1:
+            viewpoint = seen_from[0]  # one camera: a single view, which completion may mirror
     pts = check_points(pts, obj.source)
     ext = pts.max(axis=0) - pts.min(axis=0)
     if ext.max() < cfg.min_extent_m:
