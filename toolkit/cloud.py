@@ -92,7 +92,8 @@ def estimate_normals(
 ):
     """Least-squares plane-fit normals over the ``k`` nearest neighbours (open3d), oriented outward;
     with ``radius_m``, over the neighbours within that radius instead (:func:`radius_normals`), and
-    with ``with_variation`` the fit's surface variation too: returns (normals, variation).
+    with ``with_variation`` that fit's surface variation too: returns (normals, variation), the
+    variation None for the k-NN fit.
 
     Orientation, in order of preference:
     ``reference_normals`` (n,3): flip each normal to agree with it (mesh face normals);
@@ -123,24 +124,19 @@ def estimate_normals(
             pass
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     norm[norm == 0] = 1.0
-    if with_variation:
-        if variation is None:
-            variation = radius_normals(points, None, max_nn=int(k))[1]
-        return n / norm, variation
-    return n / norm
+    return (n / norm, variation) if with_variation else n / norm
 
 
-def radius_normals(points: np.ndarray, radius_m: float | None, max_nn: int = 150) -> tuple[np.ndarray, np.ndarray]:
-    """Plane-fit normals over the neighbours within ``radius_m`` (at most ``max_nn``; None: the
-    ``max_nn`` nearest; open3d's covariances) and their surface variation
+def radius_normals(points: np.ndarray, radius_m: float, max_nn: int = 150) -> tuple[np.ndarray, np.ndarray]:
+    """Plane-fit normals over the neighbours within ``radius_m`` (at most ``max_nn``; open3d's
+    covariances) and their surface variation
     ``l0 / (l0 + l1 + l2)`` (the covariance's least
     eigenvalue over its trace: 0 on a plane, about 1/3 where the neighbourhood has no plane --
     an edge, a corner, or noise as wide as the radius).  Unoriented (orient with
     :func:`orient_normals`)."""
     o3d = open3d()
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pc.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(knn=int(max_nn)) if radius_m is None
-                            else o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius_m), max_nn=int(max_nn)))
+    pc.estimate_covariances(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius_m), max_nn=int(max_nn)))
     cov = np.asarray(pc.covariances)
     w, v = np.linalg.eigh(cov)  # ascending eigenvalues, batched
     trace = w.sum(axis=1)

@@ -402,15 +402,13 @@ def make_cloud(obj: LoadedObject, cfg: CloudConfig, rng: np.random.Generator, ti
             f"least {cfg.min_extent_m} m (use --scale if the file is not in metres)"
         )
     t1 = time.perf_counter()
-    sensor = not (obj.mesh is not None and cfg.name == "surface")
-    variation = None
+    variation = None  # of the radius fit only
     if face_normals:
         normals = ref / np.linalg.norm(ref, axis=1, keepdims=True)
-    elif sensor and sensor_radius(obj, cfg) > 0:
-        normals, variation = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=seen_from,
-                                              radius_m=sensor_radius(obj, cfg), with_variation=True)
     else:
-        normals = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=seen_from)
+        sensor = not (obj.mesh is not None and cfg.name == "surface")
+        normals, variation = estimate_normals(pts, cfg.normals_k, reference_normals=ref, viewpoint=seen_from,
+                                              radius_m=sensor_radius(obj, cfg) if sensor else None, with_variation=True)
     if viewpoint is not None and cfg.complete == "mirror":
         from .cloud import mirror_complete
 

@@ -82,31 +82,32 @@ class ContactStage:
         keep = np.ones(len(pts), dtype=bool)
         if cfg.bottom_clearance_m > 0:
             keep = pts[:, 2] > pts[:, 2].min() + cfg.bottom_clearance_m
+
+        def drop(mask: np.ndarray, kept: str) -> int:
+            """Leave out the kept points of ``mask``, how many; too few left is a CloudError
+            (``kept``: what the ones left are)."""
+            n = int((keep & mask).sum())
+            keep[mask] = False
+            if keep.sum() < MIN_POINTS:
+                raise CloudError(f"{obj.source}: {int(keep.sum())} of {len(pts)} {kept}")
+            return n
+
         self.unreliable_dropped = 0
         if "variation" in info:
-            shaky = info["variation"] > cfg.max_surface_variation
-            self.unreliable_dropped = int((keep & shaky).sum())
-            keep &= ~shaky
-            if keep.sum() < MIN_POINTS:
-                raise CloudError(
-                    f"{obj.source}: {int(keep.sum())} of {len(pts)} points have a reliable normal (surface variation "
-                    f"at most {cfg.max_surface_variation:g} over {sensor_radius(obj, cfg) * 1e3:.0f} mm): too few "
-                    "to search (raise cloud.max_surface_variation, or cloud.sensor_normals_radius_m for noisier clouds)"
-                )
+            self.unreliable_dropped = drop(
+                info["variation"] > cfg.max_surface_variation,
+                f"points have a reliable normal (surface variation at most {cfg.max_surface_variation:g} over "
+                f"{sensor_radius(obj, cfg) * 1e3:.0f} mm): too few to search (raise cloud.max_surface_variation, or "
+                "cloud.sensor_normals_radius_m for noisier clouds)")
         self.crease_dropped = 0
         completed = info.get("completed")
         radius = self.crease_radius_m
         if obj.mesh is not None and cfg.name == "surface" and radius > 0:
             t = time.perf_counter()
-            crease = near_mesh_creases(obj.mesh, pts, radius, cfg.crease_angle_deg)
-            self.crease_dropped = int((keep & crease).sum())
-            keep &= ~crease
-            if keep.sum() < MIN_POINTS:
-                raise CloudError(
-                    f"{obj.source}: {int(keep.sum())} of {len(pts)} samples lie {radius * 1e3:.0f} mm or "
-                    f"more from every crease sharper than {cfg.crease_angle_deg:g} deg: too few to search "
-                    "(cloud.crease_radius_m: 0 searches them all)"
-                )
+            self.crease_dropped = drop(
+                near_mesh_creases(obj.mesh, pts, radius, cfg.crease_angle_deg),
+                f"samples lie {radius * 1e3:.0f} mm or more from every crease sharper than {cfg.crease_angle_deg:g} "
+                "deg: too few to search (cloud.crease_radius_m: 0 searches them all)")
             timings["normals"] = timings.get("normals", 0.0) + (time.perf_counter() - t) * 1e3
         if keep.sum() < MIN_POINTS:
             raise CloudError(f"{obj.source}: {int(keep.sum())} of {len(pts)} points lie above the support and have a "

@@ -78,32 +78,28 @@ class Viewer:
         self.objects = catalog_names()
         self.scales: dict[str, float | None] = {}  # a file's --scale
         self.results = None
-        first_object = None
+        self._client = threading.Event()  # a page has connected
         from .results import ResultsFolder
 
+        shown = None  # the object the Query tab starts on: the target's
         if isinstance(target, ResultsFolder):
             self.results = target
         elif isinstance(target, Scene):
             self.scene = target
-            src = str(target.doc["object"]["source"])
-            first_object = None
-            if src not in self.objects:
-                self.objects = [src, *self.objects]
-            self._shown_source = src
+            shown = str(target.doc["object"]["source"])
         elif isinstance(target, str):
-            first_object = target
+            shown = target
             self.scales[target] = scale
-            if target not in self.objects:
-                self.objects = [target, *self.objects]
-        self._build_gui(first_object or getattr(self, "_shown_source", None))
+        if shown is not None and shown not in self.objects:
+            self.objects = [shown, *self.objects]
+        self._build_gui(shown)
         if self.scene is not None:
             self.show(self.scene)
-        if first_object is not None:  # its contacts first: the robot's meshes load after them
+        elif shown is not None:  # an object: its contacts first, the robot's meshes load after them
             self.run(stage="contacts")
         if robot:
             # on the query thread, after the first query, and once a page has its contacts (or
             # ROBOT_DELAY_S on): what was asked for first, the robot's meshes after it
-            self._client = threading.Event()
             self.server.on_client_connect(lambda _c: self._client.set())
             self.pool.submit(self._load_robot)
         else:
@@ -119,8 +115,7 @@ class Viewer:
     def close(self) -> None:
         """Stop the server; a query still running is not waited for (nor its world closed)."""
         self._closing = True
-        if hasattr(self, "_client"):
-            self._client.set()  # the robot's loader stops waiting for a page
+        self._client.set()  # the robot's loader stops waiting for a page
         self.stop_playing()
         busy = self._pending > 0
         self.pool.shutdown(wait=not busy, cancel_futures=True)
